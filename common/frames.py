@@ -1,0 +1,164 @@
+"""Poses, quaternions (w, x, y, z) and the NED/world conversions used with motion capture.
+
+World frame = terrain frame: x along the course, z up. MAVLink poses are NED (x north,
+y east, z down) in the mocap system's own frame; `MocapFrame` says where that frame sits in
+the world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def quat_normalize(q):
+    q = np.asarray(q, dtype=float)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(n == 0) or not np.all(np.isfinite(n)):
+        raise ValueError(f"quaternion {q!r} cannot be normalised")
+    return q / n
+
+
+def quat_multiply(a, b):
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+def quat_conjugate(q):
+    q = np.asarray(q, float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_to_matrix(q):
+    w, x, y, z = np.moveaxis(quat_normalize(q), -1, 0)
+    m = np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], axis=-1)
+    return m.reshape(m.shape[:-1] + (3, 3))
+
+
+def matrix_to_quat(R):
+    """Rotation matrix to a unit quaternion with w >= 0 (Shepperd's method, stable)."""
+    R = np.asarray(R, float)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    return q if q[0] >= 0 else -q
+
+
+def quat_from_rpy(roll, pitch, yaw):
+    """Z-Y-X (yaw, then pitch, then roll) Euler angles to a quaternion."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def quat_to_rpy(q):
+    w, x, y, z = quat_normalize(q)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])
+
+
+def yaw_of(q) -> float:
+    return float(quat_to_rpy(q)[2])
+
+
+def rot_z(yaw):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid transform: position (3,) and quaternion (w, x, y, z)."""
+
+    pos: np.ndarray
+    quat: np.ndarray
+
+    @staticmethod
+    def identity() -> "Pose":
+        return Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+
+    @staticmethod
+    def from_xyz_yaw(x, y, z, yaw) -> "Pose":
+        return Pose(np.array([x, y, z], float), quat_from_rpy(0.0, 0.0, yaw))
+
+    @property
+    def R(self) -> np.ndarray:
+        return quat_to_matrix(self.quat)
+
+    def apply(self, p):
+        """Map points (..., 3) from this pose's frame into its parent frame."""
+        return np.asarray(p, float) @ self.R.T + self.pos
+
+    def apply_inverse(self, p):
+        return (np.asarray(p, float) - self.pos) @ self.R
+
+    def compose(self, other: "Pose") -> "Pose":
+        """self * other: first other, then self."""
+        return Pose(self.apply(other.pos), quat_normalize(quat_multiply(self.quat, other.quat)))
+
+    def inverse(self) -> "Pose":
+        qi = quat_conjugate(self.quat)
+        return Pose(-(quat_to_matrix(qi) @ self.pos), qi)
+
+
+# NED axes expressed in an ENU-like z-up frame: x_ned = x, y_ned = -y, z_ned = -z.
+# That is a rotation of pi about x; it is its own inverse.
+_FLIP = np.diag([1.0, -1.0, -1.0])
+_FLIP_Q = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class MocapFrame:
+    """Where the mocap system's z-up frame sits in the world, and its NED convention.
+
+    `origin` is the mocap frame's pose in the world (z-up). A pose reported in NED is
+    first turned into the mocap z-up frame (rotate pi about x), then into the world.
+    """
+
+    origin: Pose
+
+    def world_to_ned(self, world_pose: Pose) -> Pose:
+        local = self.origin.inverse().compose(world_pose)      # in the mocap z-up frame
+        pos = _FLIP @ local.pos
+        quat = quat_multiply(quat_multiply(_FLIP_Q, local.quat), _FLIP_Q)
+        return Pose(pos, _canonical(quat))
+
+    def ned_to_world(self, ned_pose: Pose) -> Pose:
+        pos = _FLIP @ np.asarray(ned_pose.pos, float)
+        quat = quat_multiply(quat_multiply(_FLIP_Q, ned_pose.quat), _FLIP_Q)
+        return self.origin.compose(Pose(pos, quat_normalize(quat)))
+
+
+def _canonical(q):
+    q = quat_normalize(q)
+    return q if q[0] >= 0 else -q

@@ -1,0 +1,206 @@
+"""Leg kinematics of LittleDog: closed-form FK and IK per leg, Pinocchio FK and Jacobians.
+
+The closed form is what runs in the 100 Hz loop (a few microseconds a leg); Pinocchio is the
+reference it is tested against and the source of Jacobians. Both read the same URDF.
+
+Leg chain (URDF): hip_roll about x at `hip`, then `pitch_offset` (lateral), hip_pitch about y,
+`knee_offset` (down the upper leg), knee about y, `foot_offset` to the foot centre.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import KinematicsError
+from .frames import Pose, quat_to_matrix
+from .model import FOOT_FRAMES, JOINT_NAMES, LEGS, N_LEGS, RobotModel, load_model
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def leg_fk(leg: int, q_leg, model: RobotModel | None = None) -> np.ndarray:
+    """Foot centre of one leg in the body frame from its (hip_roll, hip_pitch, knee)."""
+    g = (model or load_model()).legs[leg]
+    r, p, k = q_leg
+    Rr = _rx(r)
+    Rp = Rr @ _ry(p)
+    Rk = Rp @ _ry(k)
+    return g.hip + Rr @ g.pitch_offset + Rp @ g.knee_offset + Rk @ g.foot_offset
+
+
+def feet_body(q, model: RobotModel | None = None) -> np.ndarray:
+    """(4, 3) foot centres in the body frame from the 12 joint angles."""
+    model = model or load_model()
+    q = np.asarray(q, float)
+    return np.array([leg_fk(i, q[3 * i:3 * i + 3], model) for i in range(N_LEGS)])
+
+
+def feet_world(q, body: Pose, model: RobotModel | None = None) -> np.ndarray:
+    """(4, 3) foot centres in the world frame from joint angles and the body pose."""
+    return body.apply(feet_body(q, model))
+
+
+def _wrap_into(angle: float, lo: float, hi: float) -> float:
+    """Shift angle by multiples of 2 pi into [lo, hi] when possible (limits span > 2 pi)."""
+    for k in (0, -1, 1, -2, 2):
+        a = angle + 2 * np.pi * k
+        if lo - 1e-9 <= a <= hi + 1e-9:
+            return a
+    return angle
+
+
+def leg_ik(leg: int, foot, model: RobotModel | None = None, check_limits: bool = True) -> np.ndarray:
+    """Joint angles (hip_roll, hip_pitch, knee) that put the foot centre at `foot` (body frame).
+
+    The knee bends the way LittleDog's does: the lower leg folds backwards on the front legs
+    and forwards on the back legs. Of the two hip-roll branches (foot below the hip, as in
+    every walking pose, or the leg folded up above it) the first within the limits is taken.
+    Raises KinematicsError when the target is out of reach or needs angles outside limits.
+    """
+    model = model or load_model()
+    g = model.legs[leg]
+    d = np.asarray(foot, float) - g.hip
+    s = g.pitch_offset[1]                   # lateral offset of the leg plane
+    name = LEGS[leg]
+    ryz2 = d[1] ** 2 + d[2] ** 2
+    if ryz2 < s * s:
+        raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} is inside the hip "
+                              f"(lateral distance {np.sqrt(ryz2):.4f} m < {abs(s):.4f} m)")
+    i0 = 3 * leg
+    lo, hi = model.q_min[i0:i0 + 3], model.q_max[i0:i0 + 3]
+    h = np.sqrt(ryz2 - s * s)
+    first = None
+    for z_l in (-h, h):
+        q = _leg_branch(leg, d, z_l, model, foot)
+        bad = [(JOINT_NAMES[i0 + j], q[j], lo[j], hi[j]) for j in range(3) if not lo[j] <= q[j] <= hi[j]]
+        if not bad:
+            return q
+        first = first or (q, bad)
+    q, bad = first
+    if check_limits:
+        desc = ", ".join(f"{n} = {v:.3f} outside [{a}, {b}]" for n, v, a, b in bad)
+        raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} needs {desc}")
+    return q
+
+
+def _leg_branch(leg, d, z_l, model, foot):
+    """One IK branch: z_l is the foot's height below (< 0) or above the hip in the leg plane."""
+    g = model.legs[leg]
+    s = g.pitch_offset[1]
+    L1 = -g.knee_offset[2]
+    fx, fz = g.foot_offset[0], g.foot_offset[2]
+    L2 = np.hypot(fx, fz)
+    psi_f = np.arctan2(-fx, -fz)            # lower-leg angle offset to the foot
+    name = LEGS[leg]
+    # Hip roll: in the y-z plane the leg is the vector (s, z_l) rotated by the roll angle.
+    roll = (np.arctan2(d[2], d[1]) - np.arctan2(z_l, s) + np.pi) % (2 * np.pi) - np.pi
+
+    # Pitch and knee: a planar two-link chain in the rolled leg plane. Angles psi are
+    # measured from straight down, positive towards -x (what a positive y rotation does).
+    x = d[0]
+    r2 = x * x + z_l * z_l
+    c = (r2 - L1 * L1 - L2 * L2) / (2 * L1 * L2)
+    if c > 1 + 1e-12 or c < -1 - 1e-12:
+        raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} is out of reach "
+                              f"(distance {np.sqrt(r2):.4f} m from the hip_pitch axis, "
+                              f"reach {abs(L1 - L2):.4f}..{L1 + L2:.4f} m)")
+    gamma = np.arccos(np.clip(c, -1.0, 1.0))
+    if name.startswith("front"):
+        gamma = -gamma
+    psi_t = np.arctan2(-x, -z_l)
+    pitch = psi_t - np.arctan2(L2 * np.sin(gamma), L1 + L2 * np.cos(gamma))
+    knee = gamma - psi_f
+
+    i0 = 3 * leg
+    lo, hi = model.q_min[i0:i0 + 3], model.q_max[i0:i0 + 3]
+    q = np.array([roll, _wrap_into(pitch, lo[1], hi[1]), _wrap_into(knee, lo[2], hi[2])])
+    # Angles a rounding error outside a limit are on it.
+    return np.where((q < lo) & (q > lo - 1e-9), lo, np.where((q > hi) & (q < hi + 1e-9), hi, q))
+
+
+def ik_body(feet, model: RobotModel | None = None, check_limits: bool = True) -> np.ndarray:
+    """12 joint angles putting the four feet at `feet` (4, 3) in the body frame."""
+    model = model or load_model()
+    feet = np.asarray(feet, float)
+    return np.concatenate([leg_ik(i, feet[i], model, check_limits) for i in range(N_LEGS)])
+
+
+def ik_world(feet_w, body: Pose, model: RobotModel | None = None, check_limits: bool = True):
+    return ik_body(body.apply_inverse(feet_w), model, check_limits)
+
+
+# ---------------------------------------------------------------- Pinocchio
+
+class PinocchioModel:
+    """Pinocchio view of the URDF with a free-flyer base, mapped by joint name.
+
+    Pinocchio orders joints its own way; `q_index[i]` is where joint i of the project's
+    order sits in Pinocchio's configuration vector.
+    """
+
+    def __init__(self, urdf_path=None):
+        import pinocchio as pin
+        self.pin = pin
+        model = load_model() if urdf_path is None else load_model(urdf_path)
+        self.model = pin.buildModelFromUrdf(str(model.urdf_path), pin.JointModelFreeFlyer())
+        self.data = self.model.createData()
+        self.q_index = np.array([self.model.joints[self.model.getJointId(n)].idx_q for n in JOINT_NAMES])
+        self.v_index = np.array([self.model.joints[self.model.getJointId(n)].idx_v for n in JOINT_NAMES])
+        self.foot_ids = [self.model.getFrameId(f) for f in FOOT_FRAMES]
+
+    def configuration(self, q, body: Pose | None = None) -> np.ndarray:
+        body = body or Pose.identity()
+        qp = self.pin.neutral(self.model)
+        qp[0:3] = body.pos
+        w, x, y, z = body.quat
+        qp[3:7] = [x, y, z, w]                      # Pinocchio stores (x, y, z, w)
+        qp[self.q_index] = q
+        return qp
+
+    def feet_world(self, q, body: Pose | None = None) -> np.ndarray:
+        pin = self.pin
+        pin.framesForwardKinematics(self.model, self.data, self.configuration(q, body))
+        return np.array([self.data.oMf[f].translation.copy() for f in self.foot_ids])
+
+    def foot_jacobians(self, q, body: Pose | None = None, frame: str = "body") -> np.ndarray:
+        """(4, 3, 12) d foot position / d joint angle (project joint order).
+
+        frame="body": foot velocity in the body frame with the base fixed, the Jacobian that
+        maps joint torques to foot forces (tau = J^T f). frame="world": in the world frame.
+        """
+        pin = self.pin
+        qp = self.configuration(q, body)
+        pin.computeJointJacobians(self.model, self.data, qp)
+        pin.updateFramePlacements(self.model, self.data)
+        R = self.data.oMf[self.model.getFrameId("body")].rotation
+        out = np.empty((N_LEGS, 3, 12))
+        for i, fid in enumerate(self.foot_ids):
+            J = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+            Jq = J[:, self.v_index]
+            out[i] = R.T @ Jq if frame == "body" else Jq
+        return out
+
+    def total_mass(self) -> float:
+        return float(self.pin.computeTotalMass(self.model))
+
+
+@lru_cache(maxsize=1)
+def pinocchio_model() -> PinocchioModel:
+    return PinocchioModel()
+
+
+def body_pose_matrix(body: Pose) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(body.quat)
+    T[:3, 3] = body.pos
+    return T

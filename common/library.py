@@ -1,0 +1,240 @@
+"""The trajectory library of the paper: footsteps with their start state, action and origin.
+
+A Step starts when all four feet are on the ground. Its start state is the four foot
+positions (world frame), the body pose and the 12 joint angles; its action is the joint-angle
+sequence at 100 Hz from lift-off until all four feet are down again, with the body pose and
+the stance configuration (which feet are on the ground) at each sample. Its origin says
+where it came from: recorded (teleoperation), planned (footstep planner) or transferred
+(from step k of library L, with the match score).
+
+File format (docs/formats.md): one .npz per library, arrays of all steps concatenated with
+offsets, written atomically; `Library.to_lcm()` is the PLAN message.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import LibraryError
+from .frames import Pose, quat_normalize
+
+FORMAT = "trajlib-library"
+FORMAT_VERSION = 1
+SAMPLE_RATE = 100.0
+ORIGINS = ("recorded", "planned", "transferred")
+
+
+@dataclass
+class Step:
+    start_feet: np.ndarray          # (4, 3) world
+    start_body_pos: np.ndarray      # (3,)
+    start_body_quat: np.ndarray     # (4,) w, x, y, z
+    start_q: np.ndarray             # (12,)
+    t: np.ndarray                   # (n,) seconds from lift-off
+    q: np.ndarray                   # (n, 12)
+    body_pos: np.ndarray            # (n, 3)
+    body_quat: np.ndarray           # (n, 4)
+    stance: np.ndarray              # (n, 4) bool
+    origin: str = "recorded"
+    source_library: str = ""
+    source_step: int = -1
+    match_score: float = 0.0
+
+    def __post_init__(self):
+        self.start_feet = np.asarray(self.start_feet, float).reshape(4, 3)
+        self.start_body_pos = np.asarray(self.start_body_pos, float).reshape(3)
+        self.start_body_quat = np.asarray(self.start_body_quat, float).reshape(4)
+        self.start_q = np.asarray(self.start_q, float).reshape(12)
+        self.t = np.asarray(self.t, float).reshape(-1)
+        n = len(self.t)
+        self.q = np.asarray(self.q, float).reshape(n, 12)
+        self.body_pos = np.asarray(self.body_pos, float).reshape(n, 3)
+        self.body_quat = np.asarray(self.body_quat, float).reshape(n, 4)
+        self.stance = np.asarray(self.stance, bool).reshape(n, 4)
+        if self.origin not in ORIGINS:
+            raise LibraryError(f"step origin {self.origin!r} is not one of {ORIGINS}")
+        for name in ("start_feet", "start_body_pos", "start_body_quat", "start_q", "t", "q",
+                     "body_pos", "body_quat"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise LibraryError(f"step field {name} has NaN or infinite values")
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if self.n else 0.0
+
+    @property
+    def start_body(self) -> Pose:
+        return Pose(self.start_body_pos, quat_normalize(self.start_body_quat))
+
+    def swing_legs(self) -> list[int]:
+        """Legs that leave the ground at some sample of the step."""
+        return [i for i in range(4) if not self.stance[:, i].all()] if self.n else []
+
+    def final_feet(self) -> np.ndarray:
+        """Foot positions (world) at the end of the step, from the last sample's FK."""
+        from .kinematics import feet_world
+        if self.n == 0:
+            return self.start_feet.copy()
+        return feet_world(self.q[-1], Pose(self.body_pos[-1], quat_normalize(self.body_quat[-1])))
+
+    def transformed(self, T: Pose, **changes) -> "Step":
+        """The same step moved rigidly by T (world -> world); joint angles are unchanged."""
+        def q_apply(qs):
+            from .frames import quat_multiply
+            return quat_normalize(quat_multiply(T.quat, qs))
+        return replace(
+            self,
+            start_feet=T.apply(self.start_feet),
+            start_body_pos=T.apply(self.start_body_pos),
+            start_body_quat=q_apply(self.start_body_quat),
+            body_pos=T.apply(self.body_pos) if self.n else self.body_pos,
+            body_quat=q_apply(self.body_quat) if self.n else self.body_quat,
+            **changes,
+        )
+
+
+@dataclass
+class Library:
+    steps: list = field(default_factory=list)
+    name: str = ""
+    terrain: str = ""
+    source: str = ""
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self):
+        return len(self.steps)
+
+    def __iter__(self):
+        return iter(self.steps)
+
+    def __getitem__(self, i):
+        return self.steps[i]
+
+    def start_feet(self) -> np.ndarray:
+        """(nsteps, 4, 3): the nearest-step policy's lookup table."""
+        return np.array([s.start_feet for s in self.steps]).reshape(-1, 4, 3)
+
+    # ------------------------------------------------------------ file format
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise LibraryError(f"{path}: a library file must end in .npz")
+        steps = self.steps
+        offsets = np.cumsum([0] + [s.n for s in steps]).astype(np.int64)
+
+        def cat(name, width):
+            arrs = [getattr(s, name).reshape(-1, *width) for s in steps]
+            return np.concatenate(arrs) if arrs else np.zeros((0, *width))
+        header = {"format": FORMAT, "version": FORMAT_VERSION, "name": self.name,
+                  "terrain": self.terrain, "source": self.source, "meta": self.meta,
+                  "nsteps": len(steps), "sample_rate": SAMPLE_RATE}
+        arrays = dict(
+            header=np.array(json.dumps(header)),
+            offsets=offsets,
+            start_feet=np.array([s.start_feet for s in steps]).reshape(-1, 4, 3),
+            start_body_pos=np.array([s.start_body_pos for s in steps]).reshape(-1, 3),
+            start_body_quat=np.array([s.start_body_quat for s in steps]).reshape(-1, 4),
+            start_q=np.array([s.start_q for s in steps]).reshape(-1, 12),
+            t=cat("t", ()), q=cat("q", (12,)), body_pos=cat("body_pos", (3,)),
+            body_quat=cat("body_quat", (4,)), stance=cat("stance", (4,)).astype(bool),
+            origin=np.array([s.origin for s in steps], dtype="U16"),
+            source_library=np.array([s.source_library for s in steps], dtype="U256"),
+            source_step=np.array([s.source_step for s in steps], dtype=np.int64),
+            match_score=np.array([s.match_score for s in steps], dtype=float),
+        )
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **arrays)
+        return path
+
+    @staticmethod
+    def load(path) -> "Library":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise LibraryError(f"{path}: library file not found") from None
+        except (zipfile.BadZipFile, EOFError, ValueError, OSError) as e:
+            raise LibraryError(f"{path}: not a readable library file (truncated or corrupt?): {e}") from None
+        if "header" not in data:
+            raise LibraryError(f"{path}: no header; not a trajlib library file")
+        try:
+            header = json.loads(str(data["header"]))
+        except json.JSONDecodeError as e:
+            raise LibraryError(f"{path}: header is not JSON: {e}") from None
+        if header.get("format") != FORMAT:
+            raise LibraryError(f"{path}: format {header.get('format')!r}, expected {FORMAT!r}")
+        if header.get("version") != FORMAT_VERSION:
+            raise LibraryError(f"{path}: library format version {header.get('version')}, this trajlib "
+                               f"reads version {FORMAT_VERSION}")
+        need = ("offsets", "start_feet", "start_body_pos", "start_body_quat", "start_q", "t", "q",
+                "body_pos", "body_quat", "stance", "origin", "source_library", "source_step", "match_score")
+        missing = [k for k in need if k not in data]
+        if missing:
+            raise LibraryError(f"{path}: missing arrays {missing}")
+        off = data["offsets"]
+        nsteps = int(header.get("nsteps", -1))
+        if len(off) != nsteps + 1 or off[0] != 0 or np.any(np.diff(off) < 0) or off[-1] != len(data["t"]):
+            raise LibraryError(f"{path}: step offsets do not match {nsteps} steps of {len(data['t'])} samples")
+        steps = []
+        try:
+            for k in range(nsteps):
+                a, b = off[k], off[k + 1]
+                steps.append(Step(
+                    data["start_feet"][k], data["start_body_pos"][k], data["start_body_quat"][k],
+                    data["start_q"][k], data["t"][a:b], data["q"][a:b], data["body_pos"][a:b],
+                    data["body_quat"][a:b], data["stance"][a:b], str(data["origin"][k]),
+                    str(data["source_library"][k]), int(data["source_step"][k]),
+                    float(data["match_score"][k])))
+        except (IndexError, ValueError, LibraryError) as e:
+            raise LibraryError(f"{path}: step {len(steps)} is inconsistent: {e}") from None
+        return Library(steps, header.get("name", ""), header.get("terrain", ""),
+                       header.get("source", ""), header.get("meta", {}))
+
+    # ------------------------------------------------------------ LCM (PLAN)
+
+    def to_lcm(self, utime: int = 0):
+        from lcmtypes import library_t, step_t
+        msg = library_t()
+        msg.utime = utime
+        msg.name, msg.terrain, msg.source = self.name, self.terrain, self.source
+        msg.meta_json = json.dumps(self.meta)
+        msg.steps = []
+        for i, s in enumerate(self.steps):
+            m = step_t()
+            m.index = i
+            m.origin, m.source_library = s.origin, s.source_library
+            m.source_step, m.match_score = int(s.source_step), float(s.match_score)
+            m.start_feet = s.start_feet.tolist()
+            m.start_body_pos = s.start_body_pos.tolist()
+            m.start_body_quat = s.start_body_quat.tolist()
+            m.start_q = s.start_q.tolist()
+            m.n = s.n
+            m.t = s.t.tolist()
+            m.q = s.q.tolist()
+            m.body_pos = s.body_pos.tolist()
+            m.body_quat = s.body_quat.tolist()
+            m.stance = s.stance.tolist()
+            msg.steps.append(m)
+        msg.nsteps = len(msg.steps)
+        return msg
+
+    @staticmethod
+    def from_lcm(msg) -> "Library":
+        steps = [Step(m.start_feet, m.start_body_pos, m.start_body_quat, m.start_q, m.t, m.q,
+                      m.body_pos, m.body_quat, m.stance, m.origin, m.source_library,
+                      m.source_step, m.match_score) for m in msg.steps]
+        return Library(steps, msg.name, msg.terrain, msg.source,
+                       json.loads(msg.meta_json) if msg.meta_json else {})

@@ -1,0 +1,96 @@
+"""A fixed-rate loop on absolute deadlines (monotonic clock) with timing statistics.
+
+Deadlines are t0 + k * period, so errors do not accumulate. A tick that starts more than
+`late_threshold` after its deadline counts as late; when the loop falls a whole period
+behind it skips the missed deadlines (counted as overruns) rather than running a burst of
+catch-up ticks, which on a robot would replay stale commands back to back.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class TimingStats:
+    ticks: int
+    overruns: int
+    late_ticks: int
+    period_mean: float
+    period_p50: float
+    period_p99: float
+    period_err_p50: float
+    period_err_p99: float
+    period_err_max: float
+    compute_p50: float
+    compute_p99: float
+    compute_max: float
+
+    def as_ms(self) -> dict:
+        out = {}
+        for k, v in self.__dict__.items():
+            out[k if isinstance(v, int) else f"{k}_ms"] = v if isinstance(v, int) else v * 1e3
+        return out
+
+
+class RateLoop:
+    def __init__(self, rate_hz: float, window: int = 20000, late_threshold: float | None = None,
+                 clock=time.monotonic, sleep=time.sleep, spin: float = 0.0002):
+        if rate_hz <= 0:
+            raise ValueError(f"rate must be positive, got {rate_hz}")
+        self.period = 1.0 / rate_hz
+        self.clock, self._sleep, self.spin = clock, sleep, spin
+        self.late_threshold = self.period * 0.5 if late_threshold is None else late_threshold
+        self.ticks = self.overruns = self.late_ticks = 0
+        self._deadline = None
+        self._last_start = None
+        self._tick_start = None
+        self._periods = deque(maxlen=window)
+        self._errors = deque(maxlen=window)
+        self._compute = deque(maxlen=window)
+
+    def wait(self) -> float:
+        """Block until the next deadline; returns the tick's start time (monotonic)."""
+        now = self.clock()
+        if self._tick_start is not None:
+            self._compute.append(now - self._tick_start)
+        missed = 0
+        if self._deadline is None:
+            self._deadline = now
+        else:
+            self._deadline += self.period
+            if now > self._deadline + self.period:
+                missed = int((now - self._deadline) // self.period)
+                self.overruns += missed
+                self._deadline += missed * self.period
+            remaining = self._deadline - now
+            if remaining > self.spin:
+                self._sleep(remaining - self.spin)
+            while self.clock() < self._deadline:   # short spin: sleep alone wakes late
+                pass
+        start = self.clock()
+        err = start - self._deadline
+        self._errors.append(err)
+        if err > self.late_threshold or missed:
+            self.late_ticks += 1
+        if self._last_start is not None:
+            self._periods.append(start - self._last_start)
+        self._last_start = start
+        self._tick_start = start
+        self.ticks += 1
+        return start
+
+    def stats(self) -> TimingStats:
+        def pct(d, q):
+            return float(np.percentile(np.fromiter(d, float), q)) if d else 0.0
+        return TimingStats(
+            self.ticks, self.overruns, self.late_ticks,
+            float(np.mean(self._periods)) if self._periods else 0.0,
+            pct(self._periods, 50), pct(self._periods, 99),
+            pct(self._errors, 50), pct(self._errors, 99), max(self._errors, default=0.0),
+            pct(self._compute, 50), pct(self._compute, 99), max(self._compute, default=0.0),
+        )

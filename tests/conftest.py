@@ -1,0 +1,42 @@
+"""Shared fixtures: each test that talks over a transport gets its own port."""
+
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_TERRAIN = REPO.parent / "shared" / "terrain" / "littledog"
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def lcm_url():
+    """A private LCM URL (own multicast port, ttl 0), also exported to child processes."""
+    url = f"udpm://239.255.76.67:{free_udp_port()}?ttl=0"
+    old = os.environ.get("LCM_DEFAULT_URL")
+    os.environ["LCM_DEFAULT_URL"] = url
+    yield url
+    if old is None:
+        os.environ.pop("LCM_DEFAULT_URL", None)
+    else:
+        os.environ["LCM_DEFAULT_URL"] = old
+
+
+@pytest.fixture
+def can_port():
+    """A private python-can udp_multicast port."""
+    return free_udp_port()
+
+
+@pytest.fixture
+def shared_terrain():
+    if not SHARED_TERRAIN.is_dir():
+        pytest.skip("real LittleDog boards not present (../shared/terrain)")
+    return SHARED_TERRAIN

@@ -1,0 +1,124 @@
+"""Step library: file round trip, PLAN message round trip, bad files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from common.errors import LibraryError
+from common.frames import Pose, quat_from_rpy
+from common.kinematics import feet_world
+from common.library import Library, Step
+from common.model import standing_pose
+
+
+def make_step(rng, n=40, origin="recorded", **kw):
+    body = Pose(np.array([rng.uniform(0, 1), rng.uniform(0, 0.5), 0.145]), quat_from_rpy(0, 0, rng.uniform(-0.3, 0.3)))
+    q0 = standing_pose() + rng.normal(0, 0.02, 12)
+    t = np.arange(n) / 100.0
+    q = q0 + np.outer(np.sin(np.linspace(0, np.pi, n)), rng.normal(0, 0.1, 12))
+    stance = np.ones((n, 4), bool)
+    stance[5:n - 5, rng.integers(4)] = False
+    pos = body.pos + np.outer(t, [0.04, 0, 0])
+    return Step(feet_world(q0, body), body.pos, body.quat, q0, t, q, pos, np.tile(body.quat, (n, 1)),
+                stance, origin=origin, **kw)
+
+
+@pytest.fixture
+def library():
+    rng = np.random.default_rng(0)
+    steps = [make_step(rng, n=30 + 5 * i) for i in range(5)]
+    steps.append(make_step(rng, origin="transferred", source_library="lib_B", source_step=3, match_score=0.12))
+    steps.append(make_step(rng, n=0, origin="planned"))
+    return Library(steps, name="test", terrain="real:B", source="unit test", meta={"k": [1, 2]})
+
+
+def assert_same(a: Library, b: Library):
+    assert (a.name, a.terrain, a.source, a.meta) == (b.name, b.terrain, b.source, b.meta)
+    assert len(a) == len(b)
+    for s, t in zip(a, b):
+        for f in ("start_feet", "start_body_pos", "start_body_quat", "start_q", "t", "q", "body_pos",
+                  "body_quat", "stance"):
+            np.testing.assert_array_equal(getattr(s, f), getattr(t, f), err_msg=f)
+        assert (s.origin, s.source_library, s.source_step, s.match_score) == \
+            (t.origin, t.source_library, t.source_step, t.match_score)
+
+
+def test_file_roundtrip(tmp_path, library):
+    path = library.save(tmp_path / "lib.npz")
+    assert_same(library, Library.load(path))
+    assert [p.name for p in tmp_path.iterdir()] == ["lib.npz"]     # no temporary left over
+
+
+def test_lcm_roundtrip(library):
+    from lcmtypes import library_t
+    msg = library_t.decode(library.to_lcm(utime=5).encode())
+    assert msg.utime == 5 and msg.nsteps == len(library)
+    assert_same(library, Library.from_lcm(msg))
+
+
+def test_truncated_file_is_an_error_naming_it(tmp_path, library):
+    path = library.save(tmp_path / "lib.npz")
+    data = path.read_bytes()
+    bad = tmp_path / "cut.npz"
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(LibraryError, match="cut.npz"):
+        Library.load(bad)
+
+
+def test_other_version_is_an_error(tmp_path, library):
+    path = library.save(tmp_path / "lib.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    header = json.loads(str(arrays["header"]))
+    header["version"] = 99
+    arrays["header"] = np.array(json.dumps(header))
+    np.savez(tmp_path / "v99.npz", **arrays)
+    with pytest.raises(LibraryError, match="version 99"):
+        Library.load(tmp_path / "v99.npz")
+
+
+def test_inconsistent_offsets_are_an_error(tmp_path, library):
+    path = library.save(tmp_path / "lib.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["offsets"] = arrays["offsets"][:-1]
+    np.savez(tmp_path / "off.npz", **arrays)
+    with pytest.raises(LibraryError, match="offsets"):
+        Library.load(tmp_path / "off.npz")
+
+
+def test_failed_save_keeps_old_file(tmp_path, library):
+    path = library.save(tmp_path / "lib.npz")
+    before = path.read_bytes()
+    library.steps[0].q[0, 0] = np.nan     # bypasses validation: the writer must not care
+    library.steps.append("not a step")
+    with pytest.raises(Exception):
+        library.save(path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["lib.npz"]
+
+
+def test_step_validation():
+    rng = np.random.default_rng(1)
+    s = make_step(rng)
+    with pytest.raises(LibraryError, match="origin"):
+        Step(s.start_feet, s.start_body_pos, s.start_body_quat, s.start_q, s.t, s.q, s.body_pos,
+             s.body_quat, s.stance, origin="dreamed")
+    q = s.q.copy()
+    q[3, 3] = np.inf
+    with pytest.raises(LibraryError, match="q"):
+        Step(s.start_feet, s.start_body_pos, s.start_body_quat, s.start_q, s.t, q, s.body_pos,
+             s.body_quat, s.stance)
+
+
+def test_transformed_moves_feet_and_body_rigidly():
+    rng = np.random.default_rng(2)
+    s = make_step(rng)
+    T = Pose(np.array([0.5, -0.2, 0.03]), quat_from_rpy(0, 0, 0.4))
+    m = s.transformed(T, origin="transferred", source_step=0)
+    np.testing.assert_allclose(m.start_feet, T.apply(s.start_feet))
+    np.testing.assert_allclose(m.final_feet(), T.apply(s.final_feet()), atol=1e-12)
+    np.testing.assert_array_equal(m.q, s.q)
+    assert m.origin == "transferred" and s.origin == "recorded"
+    assert s.swing_legs() and len(s.swing_legs()) == 1

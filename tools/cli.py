@@ -1,0 +1,78 @@
+"""`trajlib`: one console script, a subcommand per process and tool.
+
+Each subcommand is a module with `main(argv) -> int`, imported only when it runs, so that
+`trajlib --help` is instant and one broken tool does not take the others down.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+import os
+import sys
+
+# name -> (module, one-line help). Listed in --help only when the module is present.
+COMMANDS = {
+    "sim": ("sim_bridge.__main__", "MuJoCo simulator bridge: robot over CAN, mocap over MAVLink"),
+    "driver": ("robot_driver.__main__", "robot driver: JOINT_COMMAND -> MIT-mode CAN actuators"),
+    "can": ("robot_driver.can_tools", "CAN tools: monitor a bus live, decode log files"),
+    "mocap": ("mocap_bridge.__main__", "motion-capture bridge: poses -> BODY_POSE (and calibrate)"),
+    "executor": ("executor.__main__", "100 Hz executor: stand, walk, play back libraries, safety"),
+    "planner": ("planner.__main__", "planner: transfer libraries to new terrain, search to a goal"),
+    "teleop": ("tools.teleop", "teleoperation: joystick or scripted TELEOP messages"),
+    "launch": ("tools.launch", "start, watch and stop a set of processes from a launch file"),
+    "record": ("tools.record", "record LCM traffic with lcm-logger"),
+    "terrain": ("tools.terrain_tool", "terrain boards: generate, inspect, compose, plot"),
+    "model": ("common.__main__", "the robot model: masses, limits, standing pose, foot positions"),
+    "demo": ("tools.demo", "the main job: run the story on the simulator, write log and figures"),
+    "bench": ("tools.bench", "benchmarks that print tables"),
+}
+
+
+def available() -> dict:
+    out = {}
+    for name, (mod, text) in COMMANDS.items():
+        try:
+            if importlib.util.find_spec(mod) is not None:
+                out[name] = (mod, text)
+        except ModuleNotFoundError:
+            pass
+    return out
+
+
+def usage(cmds: dict) -> str:
+    width = max(len(n) for n in cmds)
+    lines = ["usage: trajlib <command> [options]   (trajlib <command> --help for more)", "",
+             "trajlib: LittleDog trajectory-library stack (LCM processes, MuJoCo simulator).", "",
+             "commands:"]
+    lines += [f"  {n:<{width}}  {t}" for n, (_, t) in cmds.items()]
+    lines += ["", "environment: LCM_DEFAULT_URL (default udpm://239.255.76.67:7667?ttl=0), "
+              "TRAJLIB_TERRAIN_DIR (real LittleDog boards)"]
+    return "\n".join(lines)
+
+
+def setup_logging():
+    level = os.environ.get("TRAJLIB_LOG", "INFO").upper()
+    logging.basicConfig(level=getattr(logging, level, logging.INFO),
+                        format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cmds = available()
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage(cmds))
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in cmds:
+        print(f"trajlib: unknown command {name!r}\n\n{usage(cmds)}", file=sys.stderr)
+        return 2
+    setup_logging()
+    module = importlib.import_module(cmds[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

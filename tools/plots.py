@@ -1,0 +1,44 @@
+"""Figures for the tools: terrain height maps (more plots join here as the tools grow).
+
+Functions draw on a matplotlib Axes given to them and never pick a backend or show a
+window, so the same code serves the command line (Agg, PNG files) and notebooks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def plot_heightmap(ax, hm, cmap="terrain", colorbar=True):
+    """Draw `hm` (a HeightMap) on `ax` as a hill-shaded image coloured by height.
+
+    Shading brings out rock edges that colour alone hides. Returns the ScalarMappable
+    that carries the colour scale (height in metres), with a colorbar beside `ax`
+    unless `colorbar=False`.
+    """
+    import matplotlib
+    from matplotlib import cm, colors
+
+    z = hm.z
+    lo, hi = float(z.min()), float(z.max())
+    if hi - lo < 1e-6:  # a flat board: keep a visible scale instead of a zero-width one
+        lo, hi = lo - 0.005, hi + 0.005
+    norm = colors.Normalize(vmin=lo, vmax=hi)
+    cmap = matplotlib.colormaps[cmap] if isinstance(cmap, str) else cmap
+    dx, dy = hm.resolution
+    light = colors.LightSource(azdeg=315, altdeg=45)
+    # vert_exag > 1 because board relief (centimetres) is small against its size.
+    rgb = light.shade(z, cmap=cmap, norm=norm, blend_mode="soft", vert_exag=3.0, dx=dx, dy=dy)
+    xmin, xmax, ymin, ymax = hm.extent
+    ax.imshow(rgb, origin="lower", extent=(xmin, xmax, ymin, ymax), interpolation="nearest")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal")
+    if hm.name:
+        ax.set_title(hm.name)
+    mappable = cm.ScalarMappable(norm=norm, cmap=cmap)
+    mappable.set_array(np.asarray([lo, hi]))
+    if colorbar:
+        ax.figure.colorbar(mappable, ax=ax, label="height [m]", shrink=0.8)
+    return mappable
+
