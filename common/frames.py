@@ -7,13 +7,20 @@ the world.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 
 def quat_normalize(q):
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):                       # the common case, without array reductions
+        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if n == 0 or not math.isfinite(n):
+            raise ValueError(f"quaternion {q!r} cannot be normalised")
+        return q / n
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(n == 0) or not np.all(np.isfinite(n)):
         raise ValueError(f"quaternion {q!r} cannot be normalised")
@@ -37,6 +44,13 @@ def quat_conjugate(q):
 
 
 def quat_to_matrix(q):
+    q = np.asarray(q, dtype=float)
+    if q.shape == (4,):
+        w, x, y, z = (float(v) for v in quat_normalize(q))
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
     w, x, y, z = np.moveaxis(quat_normalize(q), -1, 0)
     m = np.stack([
         1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
@@ -68,9 +82,10 @@ def matrix_to_quat(R):
 
 def quat_from_rpy(roll, pitch, yaw):
     """Z-Y-X (yaw, then pitch, then roll) Euler angles to a quaternion."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    roll, pitch, yaw = float(roll), float(pitch), float(yaw)
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
     return np.array([
         cr * cp * cy + sr * sp * sy,
         sr * cp * cy - cr * sp * sy,
@@ -80,10 +95,10 @@ def quat_from_rpy(roll, pitch, yaw):
 
 
 def quat_to_rpy(q):
-    w, x, y, z = quat_normalize(q)
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    w, x, y, z = (float(v) for v in quat_normalize(q))
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(min(1.0, max(-1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return np.array([roll, pitch, yaw])
 
 
@@ -111,7 +126,7 @@ class Pose:
     def from_xyz_yaw(x, y, z, yaw) -> "Pose":
         return Pose(np.array([x, y, z], float), quat_from_rpy(0.0, 0.0, yaw))
 
-    @property
+    @cached_property
     def R(self) -> np.ndarray:
         return quat_to_matrix(self.quat)
 

@@ -9,6 +9,7 @@ Leg chain (URDF): hip_roll about x at `hip`, then `pitch_offset` (lateral), hip_
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -28,14 +29,26 @@ def _ry(a):
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
+def _ry_apply(a: float, v) -> tuple:
+    c, s = math.cos(a), math.sin(a)
+    return (v[0] * c + v[2] * s, v[1], -v[0] * s + v[2] * c)
+
+
 def leg_fk(leg: int, q_leg, model: RobotModel | None = None) -> np.ndarray:
-    """Foot centre of one leg in the body frame from its (hip_roll, hip_pitch, knee)."""
+    """Foot centre of one leg in the body frame from its (hip_roll, hip_pitch, knee).
+
+    Scalar arithmetic on purpose: a few microseconds a leg, where NumPy on 3-vectors costs
+    tens (this runs several times per 10 ms tick).
+    """
     g = (model or load_model()).legs[leg]
-    r, p, k = q_leg
-    Rr = _rx(r)
-    Rp = Rr @ _ry(p)
-    Rk = Rp @ _ry(k)
-    return g.hip + Rr @ g.pitch_offset + Rp @ g.knee_offset + Rk @ g.foot_offset
+    r, p, k = float(q_leg[0]), float(q_leg[1]), float(q_leg[2])
+    P, K, F = g.pitch_offset, g.knee_offset, g.foot_offset
+    a = _ry_apply(p, K)
+    b = _ry_apply(p + k, F)
+    vx, vy, vz = P[0] + a[0] + b[0], P[1] + a[1] + b[1], P[2] + a[2] + b[2]
+    cr, sr = math.cos(r), math.sin(r)
+    h = g.hip
+    return np.array([h[0] + vx, h[1] + vy * cr - vz * sr, h[2] + vy * sr + vz * cr])
 
 
 def feet_body(q, model: RobotModel | None = None) -> np.ndarray:
@@ -53,7 +66,7 @@ def feet_world(q, body: Pose, model: RobotModel | None = None) -> np.ndarray:
 def _wrap_into(angle: float, lo: float, hi: float) -> float:
     """Shift angle by multiples of 2 pi into [lo, hi] when possible (limits span > 2 pi)."""
     for k in (0, -1, 1, -2, 2):
-        a = angle + 2 * np.pi * k
+        a = angle + 2 * math.pi * k
         if lo - 1e-9 <= a <= hi + 1e-9:
             return a
     return angle
@@ -69,16 +82,16 @@ def leg_ik(leg: int, foot, model: RobotModel | None = None, check_limits: bool =
     """
     model = model or load_model()
     g = model.legs[leg]
-    d = np.asarray(foot, float) - g.hip
+    d = (float(foot[0]) - g.hip[0], float(foot[1]) - g.hip[1], float(foot[2]) - g.hip[2])
     s = g.pitch_offset[1]                   # lateral offset of the leg plane
     name = LEGS[leg]
     ryz2 = d[1] ** 2 + d[2] ** 2
     if ryz2 < s * s:
         raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} is inside the hip "
-                              f"(lateral distance {np.sqrt(ryz2):.4f} m < {abs(s):.4f} m)")
+                              f"(lateral distance {math.sqrt(ryz2):.4f} m < {abs(s):.4f} m)")
     i0 = 3 * leg
     lo, hi = model.q_min[i0:i0 + 3], model.q_max[i0:i0 + 3]
-    h = np.sqrt(ryz2 - s * s)
+    h = math.sqrt(ryz2 - s * s)
     first = None
     for z_l in (-h, h):
         q = _leg_branch(leg, d, z_l, model, foot)
@@ -99,11 +112,11 @@ def _leg_branch(leg, d, z_l, model, foot):
     s = g.pitch_offset[1]
     L1 = -g.knee_offset[2]
     fx, fz = g.foot_offset[0], g.foot_offset[2]
-    L2 = np.hypot(fx, fz)
-    psi_f = np.arctan2(-fx, -fz)            # lower-leg angle offset to the foot
+    L2 = math.hypot(fx, fz)
+    psi_f = math.atan2(-fx, -fz)            # lower-leg angle offset to the foot
     name = LEGS[leg]
     # Hip roll: in the y-z plane the leg is the vector (s, z_l) rotated by the roll angle.
-    roll = (np.arctan2(d[2], d[1]) - np.arctan2(z_l, s) + np.pi) % (2 * np.pi) - np.pi
+    roll = (math.atan2(d[2], d[1]) - math.atan2(z_l, s) + math.pi) % (2 * math.pi) - math.pi
 
     # Pitch and knee: a planar two-link chain in the rolled leg plane. Angles psi are
     # measured from straight down, positive towards -x (what a positive y rotation does).
@@ -112,20 +125,27 @@ def _leg_branch(leg, d, z_l, model, foot):
     c = (r2 - L1 * L1 - L2 * L2) / (2 * L1 * L2)
     if c > 1 + 1e-12 or c < -1 - 1e-12:
         raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} is out of reach "
-                              f"(distance {np.sqrt(r2):.4f} m from the hip_pitch axis, "
+                              f"(distance {math.sqrt(r2):.4f} m from the hip_pitch axis, "
                               f"reach {abs(L1 - L2):.4f}..{L1 + L2:.4f} m)")
-    gamma = np.arccos(np.clip(c, -1.0, 1.0))
+    gamma = math.acos(min(1.0, max(-1.0, c)))
     if name.startswith("front"):
         gamma = -gamma
-    psi_t = np.arctan2(-x, -z_l)
-    pitch = psi_t - np.arctan2(L2 * np.sin(gamma), L1 + L2 * np.cos(gamma))
+    psi_t = math.atan2(-x, -z_l)
+    pitch = psi_t - math.atan2(L2 * math.sin(gamma), L1 + L2 * math.cos(gamma))
     knee = gamma - psi_f
 
     i0 = 3 * leg
-    lo, hi = model.q_min[i0:i0 + 3], model.q_max[i0:i0 + 3]
-    q = np.array([roll, _wrap_into(pitch, lo[1], hi[1]), _wrap_into(knee, lo[2], hi[2])])
-    # Angles a rounding error outside a limit are on it.
-    return np.where((q < lo) & (q > lo - 1e-9), lo, np.where((q > hi) & (q < hi + 1e-9), hi, q))
+    q = [roll, pitch, knee]
+    for j in range(3):
+        lo, hi = model.q_min[i0 + j], model.q_max[i0 + j]
+        a = _wrap_into(q[j], lo, hi) if j else q[j]
+        # Angles a rounding error outside a limit are on it.
+        if lo - 1e-9 < a < lo:
+            a = lo
+        elif hi < a < hi + 1e-9:
+            a = hi
+        q[j] = a
+    return np.array(q)
 
 
 def ik_body(feet, model: RobotModel | None = None, check_limits: bool = True) -> np.ndarray:

@@ -2,7 +2,8 @@
 <!-- trajlib LittleDog model, written by the project from ../shared/littledog/FACTS.md.
      Geometry: Boston Dynamics user guide (hip_roll at +-0.101, +-0.036; hip_pitch 0.030 outboard).
      Masses and inertias: the MIT/Drake URDF figures (total 2.7464 kg).
-     Effort limits: peak torques, 1.703 N m at the hips (1.0 A), 0.613 N m at the knee (0.6 A).
+     Effort limits: peak torques at the 1.0 A current limit of the hardware config file:
+     1.703 N m at the hips, 1.022 N m at the knee (docs/model.md: the guide says 0.6 A at the knee).
      Velocity limits are not in FACTS.md; 12 rad/s is a conservative choice (docs/model.md). -->
 <robot name="littledog">
   <mujoco>
@@ -37,7 +38,7 @@
   <joint name="front_left_knee" type="revolute">
     <parent link="front_left_upper_leg"/><child link="front_left_lower_leg"/>
     <origin xyz="0 0 -0.0751" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-3.1" upper="1.0" effort="0.613" velocity="12"/>
+    <limit lower="-3.1" upper="1.0" effort="1.022" velocity="12"/>
   </joint>
   <link name="front_left_lower_leg">
     <inertial><origin xyz="0 0 -0.0202"/><mass value="0.0464"/>
@@ -74,7 +75,7 @@
   <joint name="front_right_knee" type="revolute">
     <parent link="front_right_upper_leg"/><child link="front_right_lower_leg"/>
     <origin xyz="0 0 -0.0751" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-3.1" upper="1.0" effort="0.613" velocity="12"/>
+    <limit lower="-3.1" upper="1.0" effort="1.022" velocity="12"/>
   </joint>
   <link name="front_right_lower_leg">
     <inertial><origin xyz="0 0 -0.0202"/><mass value="0.0464"/>
@@ -111,7 +112,7 @@
   <joint name="back_left_knee" type="revolute">
     <parent link="back_left_upper_leg"/><child link="back_left_lower_leg"/>
     <origin xyz="0 0 -0.0751" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-1.0" upper="3.1" effort="0.613" velocity="12"/>
+    <limit lower="-1.0" upper="3.1" effort="1.022" velocity="12"/>
   </joint>
   <link name="back_left_lower_leg">
     <inertial><origin xyz="0 0 -0.0202"/><mass value="0.0464"/>
@@ -148,7 +149,7 @@
   <joint name="back_right_knee" type="revolute">
     <parent link="back_right_upper_leg"/><child link="back_right_lower_leg"/>
     <origin xyz="0 0 -0.0751" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-1.0" upper="3.1" effort="0.613" velocity="12"/>
+    <limit lower="-1.0" upper="3.1" effort="1.022" velocity="12"/>
   </joint>
   <link name="back_right_lower_leg">
     <inertial><origin xyz="0 0 -0.0202"/><mass value="0.0464"/>

@@ -10,11 +10,11 @@ import struct
 class mocap_status_t(object):
     """ mocap_bridge, 10 Hz. """
 
-    __slots__ = ["utime", "source", "connected", "valid", "rate_hz", "frames", "dropouts", "rejected", "malformed", "last_error"]
+    __slots__ = ["utime", "source", "connected", "valid", "rate_hz", "frames", "dropouts", "rejected", "malformed", "last_error", "ignored", "wall_clock", "latency_ms", "latency_max_ms"]
 
-    __typenames__ = ["int64_t", "string", "boolean", "boolean", "double", "int64_t", "int64_t", "int64_t", "int64_t", "string"]
+    __typenames__ = ["int64_t", "string", "boolean", "boolean", "double", "int64_t", "int64_t", "int64_t", "int64_t", "string", "int64_t", "boolean", "double", "double"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -45,6 +45,30 @@ class mocap_status_t(object):
 
         self.last_error = ""
         """ LCM Type: string """
+        self.ignored = 0
+        """
+        Added by the mocap bridge (issue #5); additive, the fields above are unchanged.
+        LCM Type: int64_t
+        """
+
+        self.wall_clock = False
+        """
+        packets from another system id / of other message types or bodies
+        LCM Type: boolean
+        """
+
+        self.latency_ms = 0.0
+        """
+        source stamps are wall-clock: the latency fields mean something
+        LCM Type: double
+        """
+
+        self.latency_max_ms = 0.0
+        """
+        source stamp -> publish, median over the last status period (NaN if not wall_clock)
+        LCM Type: double
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -63,6 +87,7 @@ class mocap_status_t(object):
         buf.write(struct.pack('>I', len(__last_error_encoded)+1))
         buf.write(__last_error_encoded)
         buf.write(b"\0")
+        buf.write(struct.pack(">qbdd", self.ignored, self.wall_clock, self.latency_ms, self.latency_max_ms))
 
     @staticmethod
     def decode(data: bytes):
@@ -85,12 +110,15 @@ class mocap_status_t(object):
         self.rate_hz, self.frames, self.dropouts, self.rejected, self.malformed = struct.unpack(">dqqqq", buf.read(40))
         __last_error_len = struct.unpack('>I', buf.read(4))[0]
         self.last_error = buf.read(__last_error_len)[:-1].decode('utf-8', 'replace')
+        self.ignored = struct.unpack(">q", buf.read(8))[0]
+        self.wall_clock = bool(struct.unpack('b', buf.read(1))[0])
+        self.latency_ms, self.latency_max_ms = struct.unpack(">dd", buf.read(16))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if mocap_status_t in parents: return 0
-        tmphash = (0x34a47598c3bae879) & 0xffffffffffffffff
+        tmphash = (0x202d951457c84cf) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

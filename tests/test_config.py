@@ -13,7 +13,7 @@ def test_shipped_table():
     assert [a.can_id for a in t.actuators] == list(range(1, 13))   # DESIGN.md: joint index + 1
     assert t.timeout_ms == 50.0
     knee = t.actuators[2]
-    assert knee.ranges.t[1] >= 0.613                                # peak knee torque fits
+    assert knee.ranges.t[1] >= 1.022                                # peak knee torque fits
     assert all(a.ranges.t[1] >= 1.703 for a in t.actuators if not a.name.endswith("knee"))
 
 
@@ -30,7 +30,7 @@ def edit(tmp_path, old, new):
     ("can_id = 2\n", "can_id = 1\n", "share CAN id 1"),
     ('name = "front_left_knee"', 'name = "front_left_elbow"', "front_left_elbow"),
     ("direction = 1", "direction = 2", "direction"),
-    ("t_range = [-1.0, 1.0]", "t_range = [1.0, -1.0]", "t_range"),
+    ("t_range = [-1.2, 1.2]", "t_range = [1.2, -1.2]", "t_range"),
     ('channel = "239.74.163.2"', 'channel = "239.74.163.2"\nspeed = 3', "speed"),
 ])
 def test_bad_tables(tmp_path, old, new, match):

@@ -40,7 +40,8 @@ def test_limits_and_torques_from_facts():
             assert (MODEL.q_min[i], MODEL.q_max[i]) == ((-3.5, 2.4) if front else (-2.4, 3.5))
         if name.endswith("knee"):
             assert (MODEL.q_min[i], MODEL.q_max[i]) == ((-3.1, 1.0) if front else (-1.0, 3.1))
-            assert MODEL.effort[i] == pytest.approx(0.613, abs=0.01)
+            # 1.022 N m/A at the 1.0 A of the hardware config file (docs/model.md)
+            assert MODEL.effort[i] == pytest.approx(1.022, abs=0.01)
         else:
             assert MODEL.effort[i] == pytest.approx(1.70, abs=0.01)
 

@@ -1,0 +1,447 @@
+"""A statically stable crawl: the heuristic walking controller for footsteps and teleoperation.
+
+One footstep at a time, in the order back_right, front_right, back_left, front_left (two
+lateral body shifts per cycle):
+
+  shift   all four feet down; the body moves so that its centre of mass lies inside the
+          support triangle of the three feet that stay down, by a margin;
+  swing   the foot rises above the highest terrain along its path, travels, and comes down
+          slightly below the foothold so that it presses onto the ground;
+  settle  a short pause with the foot down before the next step.
+
+Body height and pitch follow the terrain under the feet. Footholds come either from a queue
+(a footstep plan) or, under teleoperation, from the nominal step for the commanded velocity,
+moved to the best nearby cell of the terrain map (executor/footholds.py).
+
+Pure: `update(t)` takes a time in seconds and returns the feet and body the legs should
+realise; the executor turns that into joint angles with the closed-form IK.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.frames import Pose, quat_from_rpy, quat_to_rpy
+from common.kinematics import feet_body, leg_ik
+from common.model import load_model, standing_pose
+
+from .footholds import FootholdWeights, select_foothold, terrain_height
+from .spline import min_jerk
+from .statics import gravity_torques
+
+CRAWL_SEQUENCE = (3, 1, 2, 0)        # back_right, front_right, back_left, front_left
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    shift_time: float = 0.40
+    swing_time: float = 0.35
+    settle_time: float = 0.10
+    max_stride: float = 0.13          # longest step a leg takes, m
+    max_turn: float = 0.25            # largest yaw change per cycle, rad
+    clearance: float = 0.035          # swing foot above the highest terrain on its path, m
+    margin: float = 0.03              # centre of mass inside the support triangle by this, m
+    touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
+    max_pitch: float = 0.15
+    com_offset: tuple = (0.0, 0.0)    # centre of mass from the body origin (x, y), body frame
+    # Nominal feet at (+-stance_x, +-stance_y, -body_height) in the body frame. The knee
+    # (0.61 N m peak) is the weak joint: feet inboard of the hips keep the shin near
+    # vertical, so that a leg carrying half the weight needs about 0.4 N m at the knee;
+    # a little lower than standing (0.135) so that the legs reach 0.13 m strides.
+    body_height: float = 0.125
+    stance_x: float = 0.06
+    stance_y: float = 0.085
+    foothold: FootholdWeights = field(default_factory=FootholdWeights)
+
+    @property
+    def step_time(self) -> float:
+        return self.shift_time + self.swing_time + self.settle_time
+
+    @property
+    def cycle_time(self) -> float:
+        return 4 * self.step_time
+
+
+@dataclass
+class GaitOutput:
+    feet: np.ndarray        # (4, 3) world targets
+    body: Pose              # body pose the legs should realise
+    stance: np.ndarray      # (4,) bool
+    step: int               # footsteps completed
+    phase: str              # "idle", "shift", "swing", "settle"
+    swing_leg: int          # -1 when all feet are down
+
+
+# ---------------------------------------------------------------- geometry helpers
+
+def feet_frame(feet) -> Pose:
+    """The paper's local frame of a stance: origin at the centroid of the feet, x from the
+    XY centre of the rear feet to that of the front feet, z up."""
+    feet = np.asarray(feet, float)
+    front, rear = feet[:2, :2].mean(axis=0), feet[2:, :2].mean(axis=0)
+    d = front - rear
+    return Pose.from_xyz_yaw(*feet.mean(axis=0), np.arctan2(d[1], d[0]))
+
+
+def inset_polygon(poly, margin):
+    """Shrink a convex counter-clockwise polygon (N, 2) by margin; None if nothing is left."""
+    poly = np.asarray(poly, float)
+    n = len(poly)
+    lines = []
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        e = b - a
+        L = np.hypot(*e)
+        if L < 1e-9:
+            return None
+        nrm = np.array([-e[1], e[0]]) / L          # inward normal for CCW
+        lines.append((nrm, nrm @ a + margin))      # inside: nrm . p >= c
+    out = []
+    for i in range(n):
+        (n1, c1), (n2, c2) = lines[i - 1], lines[i]
+        A = np.array([n1, n2])
+        if abs(np.linalg.det(A)) < 1e-12:
+            return None
+        out.append(np.linalg.solve(A, [c1, c2]))
+    out = np.array(out)
+    # Collapsed (margin beyond the inradius): orientation flips.
+    area = 0.5 * np.sum(out[:, 0] * np.roll(out[:, 1], -1) - np.roll(out[:, 0], -1) * out[:, 1])
+    return out if area > 1e-10 else None
+
+
+def ccw(poly):
+    poly = np.asarray(poly, float)
+    area = 0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    return poly if area > 0 else poly[::-1]
+
+
+def project_to_polygon(p, poly):
+    """Closest point of a convex CCW polygon to p (p itself when inside)."""
+    p = np.asarray(p, float)
+    n = len(poly)
+    inside = True
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        e = b - a
+        if e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0]) < 0:
+            inside = False
+            break
+    if inside:
+        return p.copy()
+    best, best_d = None, np.inf
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        e = b - a
+        s = np.clip((p - a) @ e / (e @ e), 0.0, 1.0)
+        c = a + s * e
+        d = np.hypot(*(p - c))
+        if d < best_d:
+            best, best_d = c, d
+    return best
+
+
+def stability_margin(p, feet_xy):
+    """Signed distance of p inside the convex hull of the support feet (negative outside)."""
+    poly = ccw(feet_xy)
+    n = len(poly)
+    m = np.inf
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        e = b - a
+        m = min(m, (e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0])) / np.hypot(*e))
+    return m
+
+
+def _lerp_pose(a: Pose, b: Pose, s: float) -> Pose:
+    ra, rb = quat_to_rpy(a.quat), quat_to_rpy(b.quat)
+    d = (rb - ra + np.pi) % (2 * np.pi) - np.pi
+    r = ra + s * d
+    return Pose(a.pos + s * (b.pos - a.pos), quat_from_rpy(*r))
+
+
+# ---------------------------------------------------------------- the crawl
+
+class CrawlGait:
+    def __init__(self, config: GaitConfig = GaitConfig(), terrain=None, model=None):
+        self.cfg = config
+        self.terrain = terrain
+        self.model = model or load_model()
+        sx = np.array([1.0, 1.0, -1.0, -1.0])
+        sy = np.array([1.0, -1.0, 1.0, -1.0])
+        self.nominal = np.stack([sx * config.stance_x, sy * config.stance_y,
+                                 np.full(4, -config.body_height)], axis=1)   # body frame
+        self.body_height = config.body_height
+        self.queue: deque = deque()      # (leg, xyz) footholds of a plan
+        self.velocity = np.zeros(3)      # vx, vy (body frame), yaw rate
+        self.footholds = None
+        self.body = None
+        self.steps_done = 0
+        self._step = None                # the step under way (dict), or None when idle
+        self._seq_pos = 0
+        self.ik_failures = 0
+
+    # -------------------------------------------------------- inputs
+
+    def start(self, feet_world, body: Pose, t: float):
+        """Begin from the measured stance: feet where they are, the body where it is."""
+        self.footholds = np.asarray(feet_world, float).copy()
+        self.body = Pose(np.asarray(body.pos, float).copy(), np.asarray(body.quat, float).copy())
+        self._step = None
+        self._moving_steps = 0
+        f = feet_frame(self.footholds)
+        self.ref = np.array([f.pos[0], f.pos[1], frame_yaw(f)])   # where the stance should be
+        self._t_idle = t
+
+    def set_velocity(self, vx: float, vy: float, yaw_rate: float):
+        self.velocity = np.array([vx, vy, yaw_rate], float)
+
+    def observe_feet(self, feet_world):
+        """Measured foot positions (FK of the measured joints at the measured body pose).
+
+        At the start of each step the stance footholds are taken from them, so that body
+        targets and leg targets follow where the feet really are, not where they were aimed.
+        """
+        self._measured = np.asarray(feet_world, float).copy()
+
+    def add_footholds(self, plan):
+        """Queue (leg, xyz) footholds of a footstep plan; they come before teleoperation."""
+        for leg, xyz in plan:
+            self.queue.append((int(leg), np.asarray(xyz, float)))
+
+    @property
+    def idle(self) -> bool:
+        return self._step is None
+
+    def wants_to_move(self) -> bool:
+        return bool(self.queue) or bool(np.any(np.abs(self.velocity) > 1e-4))
+
+    # -------------------------------------------------------- planning
+
+    def _next_leg(self) -> int:
+        seq = CRAWL_SEQUENCE if self.velocity[0] >= 0 else CRAWL_SEQUENCE[::-1]
+        leg = seq[self._seq_pos % 4]
+        return leg
+
+    def _teleop_target(self, leg: int) -> np.ndarray:
+        cfg = self.cfg
+        # From a standstill the stride grows over the first cycle: the last leg of that cycle
+        # would otherwise be left a whole stride behind, out of reach.
+        v = self.velocity * min(1.0, (self._moving_steps + 1) / 4.0)
+        speed = np.hypot(v[0], v[1]) * cfg.cycle_time
+        if speed > cfg.max_stride:
+            v[:2] *= cfg.max_stride / speed
+        v[2] = np.clip(v[2], -cfg.max_turn / cfg.cycle_time, cfg.max_turn / cfg.cycle_time)
+        # The reference stance advances with the commanded velocity, one step's worth per
+        # step. Footholds are placed from it, not from the last footholds, so that foothold
+        # adjustments do not add up to a drift; it is kept within reach of the real stance.
+        frame = feet_frame(self.footholds)
+        c, s = np.cos(self.ref[2]), np.sin(self.ref[2])
+        self.ref[:2] += cfg.step_time * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+        self.ref[2] += cfg.step_time * v[2]
+        off = self.ref[:2] - frame.pos[:2]
+        dist = np.hypot(*off)
+        if dist > cfg.max_stride / 2:
+            self.ref[:2] = frame.pos[:2] + off * (cfg.max_stride / 2) / dist
+        dyaw = (self.ref[2] - frame_yaw(frame) + np.pi) % (2 * np.pi) - np.pi
+        self.ref[2] = frame_yaw(frame) + np.clip(dyaw, -0.35, 0.35)
+        # In a steady crawl the leg about to swing sits 3/8 of a stride behind its nominal
+        # place and lands 5/8 ahead; the reference is the stance centroid at a step's start,
+        # so aim 5/8 of a cycle's travel ahead of it.
+        lead = 5.0 / 8.0 * cfg.cycle_time - cfg.step_time
+        yaw = self.ref[2] + v[2] * lead
+        c, s = np.cos(self.ref[2]), np.sin(self.ref[2])
+        ahead = self.ref[:2] + lead * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+        # Nominal foot relative to the (body-centred) feet frame.
+        nom = self.nominal[leg, :2] - self.nominal[:, :2].mean(axis=0)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        nominal_xy = ahead + np.array([cy * nom[0] - sy * nom[1], sy * nom[0] + cy * nom[1]])
+        knee_rel = self._knee_rel(leg)
+        return select_foothold(self.terrain, nominal_xy, knee_rel, self.model.foot_radius, cfg.foothold)
+
+    def _knee_rel(self, leg: int) -> np.ndarray:
+        """Knee minus foot at the standing pose, world axes (for the shin check)."""
+        from common.kinematics import _rx, _ry
+        g = self.model.legs[leg]
+        q = standing_pose()[3 * leg:3 * leg + 3]
+        Rp = _rx(q[0]) @ _ry(q[1])
+        knee = g.hip + _rx(q[0]) @ g.pitch_offset + Rp @ g.knee_offset
+        rel = knee - self.nominal[leg]
+        yaw = frame_yaw(feet_frame(self.footholds))
+        c, s = np.cos(yaw), np.sin(yaw)
+        return np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1], rel[2]])
+
+    def _body_target(self, stance_legs, feet_after) -> Pose:
+        cfg = self.cfg
+        frame = feet_frame(feet_after)
+        yaw = frame_yaw(frame)
+        tri = ccw(self.footholds[list(stance_legs), :2])
+        region = inset_polygon(tri, cfg.margin)
+        c, s = np.cos(yaw), np.sin(yaw)
+        com = np.array([c * cfg.com_offset[0] - s * cfg.com_offset[1], s * cfg.com_offset[0] + c * cfg.com_offset[1]])
+        # Aim between the stance before and after the step: aiming at the stance after it
+        # leaves the swing leg, the rearmost relative to its hip, out of reach.
+        want = 0.5 * (frame.pos[:2] + self.footholds[:, :2].mean(axis=0)) + com
+        if region is None:       # margin wider than the triangle allows: its centroid
+            region = tri.mean(axis=0, keepdims=True)
+            xy = region[0]
+        else:
+            xy = project_to_polygon(want, region)
+        z_front, z_rear = feet_after[:2, 2].mean(), feet_after[2:, 2].mean()
+        length = np.hypot(*(feet_after[:2, :2].mean(axis=0) - feet_after[2:, :2].mean(axis=0)))
+        pitch = float(np.clip(-np.arctan2(z_front - z_rear, max(length, 1e-3)), -cfg.max_pitch, cfg.max_pitch))
+        z = feet_after[:, 2].mean() + self.body_height
+        quat = quat_from_rpy(0.0, pitch, yaw)
+        # Candidates over the support region; each must keep all four feet (the swing one at
+        # lift-off and at touch-down) within reach. The knee (0.61 N m) is the joint that
+        # gives out first, so the best candidate is the one that asks least of the knees
+        # while the leg swings, with a small pull towards the nominal place.
+        if region.shape[0] >= 3:
+            w = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 4) for b in np.linspace(0, 1, 4)
+                          if a + b <= 1 + 1e-9])
+            cands = np.vstack([[xy], w @ region])
+        else:
+            cands = region
+        here = self.footholds[:, :2].mean(axis=0)
+        cands = np.vstack([cands, [project_to_polygon(here + a * (xy - here), region) if region.shape[0] >= 3
+                                   else region[0] for a in (0.5, 0.0)]])
+        stance = np.zeros(4, bool)
+        stance[list(stance_legs)] = True
+        best, best_cost = None, np.inf
+        for p in cands:
+            body = Pose(np.array([p[0] - com[0], p[1] - com[1], z]), quat)
+            q = self._ik_or_none(body, self.footholds)
+            if q is None or self._ik_or_none(body, feet_after) is None:
+                continue
+            tau = gravity_torques(q, body, stance, self.model, com_xy=p)
+            load = np.max(np.abs(tau) / self.model.effort)
+            cost = load + 0.05 * np.hypot(*(p - xy)) / 0.05
+            if cost < best_cost:
+                best, best_cost = body, cost
+        if best is not None:
+            return best
+        return Pose(np.array([xy[0] - com[0], xy[1] - com[1], z]), quat)
+
+    def _ik_or_none(self, body: Pose, feet):
+        local = body.apply_inverse(feet)
+        try:
+            return np.concatenate([leg_ik(i, local[i], self.model) for i in range(4)])
+        except Exception:
+            return None
+
+    def _plan_step(self, t: float):
+        m = getattr(self, "_measured", None)
+        if m is not None:
+            close = np.linalg.norm(m - self.footholds, axis=1) < 0.03
+            self.footholds[close] = m[close]
+        if self.queue:
+            leg, target = self.queue.popleft()
+        else:
+            leg = self._next_leg()
+            target = self._teleop_target(leg)
+        stance = [i for i in range(4) if i != leg]
+        after = self.footholds.copy()
+        after[leg] = target
+        body_to = self._body_target(stance, after)
+        start = self.footholds[leg].copy()
+        # Highest terrain under the straight path (and 1.5 cm either side), plus clearance.
+        s = np.linspace(0.0, 1.0, 25)
+        path = start[:2] + s[:, None] * (target[:2] - start[:2])
+        d = target[:2] - start[:2]
+        n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9) * 0.015
+        tops = [terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
+                for k in (-1, 0, 1)]
+        z_clear = max(max(tops) + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
+        self._step = dict(leg=leg, t0=t, start=start, target=target, z_clear=z_clear,
+                          body_from=self.body, body_to=body_to, stance=stance)
+
+    # -------------------------------------------------------- output
+
+    def _swing_point(self, st, s: float) -> np.ndarray:
+        start, target = st["start"], st["target"]
+        down = target[2] - self.cfg.touchdown_depth
+        # Up, across at clearance height, down: lift in the first 30 %, travel between 25 %
+        # and 75 %, lower in the last 25 %. Moving across while still low stubs the toe on
+        # the rock in front of it.
+        h = min_jerk((s - 0.25) / 0.5)
+        xy = start[:2] + h * (target[:2] - start[:2])
+        if s < 0.5:
+            z = start[2] + (st["z_clear"] - start[2]) * min_jerk(s / 0.3)
+        else:
+            z = st["z_clear"] + (down - st["z_clear"]) * min_jerk((s - 0.75) / 0.25)
+        return np.array([xy[0], xy[1], z])
+
+    def update(self, t: float) -> GaitOutput:
+        cfg = self.cfg
+        if self._step is None and self.wants_to_move():
+            self._plan_step(t)
+        elif self._step is None:
+            self._moving_steps = 0
+        st = self._step
+        feet = self.footholds.copy()
+        stance = np.ones(4, bool)
+        if st is None:
+            return GaitOutput(feet, self.body, stance, self.steps_done, "idle", -1)
+        tau = t - st["t0"]
+        leg = st["leg"]
+        if tau < cfg.shift_time:
+            self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(tau / cfg.shift_time)))
+            phase = "shift"
+        elif tau < cfg.shift_time + cfg.swing_time:
+            self.body = st["body_to"]
+            feet[leg] = self._swing_point(st, (tau - cfg.shift_time) / cfg.swing_time)
+            stance[leg] = False
+            phase = "swing"
+        else:
+            self.body = st["body_to"]
+            feet[leg] = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
+            phase = "settle"
+            if tau >= cfg.step_time:
+                self.footholds[leg] = st["target"]
+                self.steps_done += 1
+                self._moving_steps += 1
+                self._seq_pos += 1
+                self._step = None
+                feet = self.footholds.copy()
+        return GaitOutput(feet, self.body, stance, self.steps_done, phase, leg if phase == "swing" else -1)
+
+    # -------------------------------------------------------- joints
+
+    def joint_targets(self, out: GaitOutput, body_cmd: Pose | None = None) -> np.ndarray:
+        """12 joint angles realising the feet relative to the (corrected) body pose."""
+        body = body_cmd or out.body
+        local = body.apply_inverse(out.feet)
+        q = np.empty(12)
+        for i in range(4):
+            try:
+                q[3 * i:3 * i + 3] = leg_ik(i, local[i], self.model)
+            except Exception:
+                # Out of reach: the nearest reachable point along the hip-foot line.
+                self.ik_failures += 1
+                q[3 * i:3 * i + 3] = _ik_towards(i, local[i], self.model)
+        return q
+
+
+def frame_yaw(p: Pose) -> float:
+    return float(quat_to_rpy(p.quat)[2])
+
+
+def _ik_towards(leg, target, model):
+    """IK of the reachable point closest to target on the segment from the hip to it."""
+    g = model.legs[leg]
+    lo, hi = 0.0, 1.0
+    best = None
+    for _ in range(20):
+        mid = 0.5 * (lo + hi)
+        p = g.hip + mid * (np.asarray(target) - g.hip)
+        try:
+            best = leg_ik(leg, p, model)
+            lo = mid
+        except Exception:
+            hi = mid
+    if best is None:
+        best = np.clip(standing_pose()[3 * leg:3 * leg + 3], model.q_min[3 * leg:3 * leg + 3],
+                       model.q_max[3 * leg:3 * leg + 3])
+    return best

@@ -1,0 +1,161 @@
+"""In-process evaluation: the executor core on the simulator, as fast as the CPU allows.
+
+The same pieces as the process stack, without sockets or clocks: the simulator core
+(MuJoCo and the emulated actuator firmware), the robot driver's core (every command goes
+out as packed MIT-mode CAN frames and every joint state comes back from the actuators'
+reply frames), the mocap bridge's estimator (fed the simulator's NED mocap samples through
+the mocap calibration) and the executor core. Time is simulated time throughout, so a run
+is repeatable and its figures (distance, speed, falls) do not depend on machine load.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.frames import Pose, quat_to_rpy
+from lcmtypes import joint_command_t
+
+from .core import ESTOP, ExecutorConfig, ExecutorCore, TickInput
+
+TICK = 0.01            # executor period, s
+
+
+@dataclass
+class RunResult:
+    terrain: str
+    sim_time: float
+    start: np.ndarray
+    end: np.ndarray
+    fell: bool
+    reason: str
+    steps: int
+    max_tilt: float
+    min_height: float
+    body_trace: np.ndarray = field(repr=False)      # (n, 4): t, x, y, z
+    foot_trace: np.ndarray = field(repr=False)      # (n, 4, 3)
+    walk_time: float = 0.0
+
+    @property
+    def distance(self) -> float:
+        return float(self.end[0] - self.start[0])
+
+    @property
+    def speed(self) -> float:
+        return self.distance / self.walk_time if self.walk_time > 0 else 0.0
+
+
+class Harness:
+    """SimCore + driver core + mocap estimator + executor core, stepped together."""
+
+    def __init__(self, terrain="flat", start=(0.25, None, 0.0), terrain_dir=None,
+                 executor: ExecutorConfig | None = None, sim_config=None):
+        from mocap_bridge.config import load_config as load_mocap_config
+        from mocap_bridge.estimator import Estimator
+        from robot_driver.driver import Driver, DriverConfig
+        from sim_bridge.core import SimCore
+
+        self.sim = SimCore.build(terrain, start=start, config=sim_config, terrain_dir=terrain_dir,
+                                 record_states=False)
+        self.terrain = self.sim.terrain
+        self.driver = Driver(self.sim.actuators.table, DriverConfig())   # the same actuators.toml
+        mc = load_mocap_config()                 # config/mocap_sim.toml: the sim's mocap frame
+        self.estimator = Estimator(mc.calibration, mc.body_offset, mc.estimator)
+        self.core = ExecutorCore(executor or ExecutorConfig(), terrain=self.terrain)
+        self._pose = None
+        self._seq = 0
+        self._start_driver()
+
+    # -- plumbing ------------------------------------------------------------------
+
+    def _send(self, frames, now):
+        for f in frames:
+            reply = self.sim.handle_can(f.can_id, f.data, f.bus)
+            self.driver.on_sent()
+            if reply is not None:
+                self.driver.on_frame(f.bus, 0, reply, now)
+
+    def _start_driver(self):
+        now = self.sim.time
+        self._send(self.driver.enter_frames(now), now)
+        self.driver.started = True
+
+    def _mocap(self):
+        from mocap_bridge.sources import SourceFrame
+        for pkt in self.sim.pop_mocap():
+            est = self.estimator.update(SourceFrame(pkt.time_usec, pkt.pos, pkt.q, frame="ned"))
+            if est.accepted or self._pose is None:
+                self._pose = est
+
+    def _command_msg(self, cmd, now):
+        m = joint_command_t()
+        m.utime = int(round(now * 1e6))
+        m.seq = self._seq
+        self._seq += 1
+        m.mode = int(cmd.mode)
+        m.q_des, m.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
+        m.kp, m.kd, m.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
+        return m
+
+    # -- running -------------------------------------------------------------------
+
+    def tick(self, teleop=(0.0, 0.0, 0.0), estop=False, request=None, pose_fresh=True):
+        """One executor period: decide, send over 'CAN', step the physics for 10 ms."""
+        now = self.sim.time
+        self._mocap()
+        d = self.driver
+        faults = d.faults(now)
+        joints_ok = not np.any(faults & 1)
+        est = self._pose
+        body = None if est is None else Pose(est.pos, est.quat)
+        inp = TickInput(t=now, q=d.q.copy(), qd=d.qd.copy(), joint_age=0.0 if joints_ok else np.inf,
+                        body=body, pose_valid=bool(est is not None and est.valid),
+                        pose_age=0.0 if pose_fresh and est is not None else np.inf,
+                        teleop=teleop, teleop_age=0.0, estop=estop, request=request)
+        out = self.core.tick(inp)
+        self._send(d.on_command(self._command_msg(out.command, now), now, int(round(now * 1e6))), now)
+        n = int(round(TICK / self.sim.dt))
+        for part in (n // 2, n - n // 2):        # the driver's 200 Hz keep-alive in between
+            self.sim.step(part)
+            t = self.sim.time
+            self._send(d.tick(t), t)
+        return out
+
+    def run(self, teleop_script, duration: float, stop_margin: float = 0.15) -> RunResult:
+        """Drive with a teleop script (list of (t, vx, vy, yaw_rate)) until `duration`, a fall,
+        or the body within `stop_margin` of the far end of the terrain."""
+        script = sorted(teleop_script)
+        w = self.sim.world
+        start = w.body_pose().pos.copy()
+        body_trace, foot_trace = [], []
+        max_tilt, min_h, walk_time = 0.0, np.inf, 0.0
+        fell, reason = False, ""
+        xmax = self.terrain.extent[1]
+        for k in range(int(round(duration / TICK))):
+            t = self.sim.time
+            v = (0.0, 0.0, 0.0)
+            for ts, vx, vy, wz in script:
+                if t >= ts:
+                    v = (vx, vy, wz)
+            out = self.tick(v)
+            s = w.state()
+            roll, pitch, _ = quat_to_rpy(s.quat)
+            h = s.pos[2] - float(self.terrain.height(s.pos[0], s.pos[1]))
+            if out.mode == 2:                                  # walking
+                walk_time += TICK
+                max_tilt = max(max_tilt, abs(roll), abs(pitch))
+                min_h = min(min_h, h)
+            body_trace.append((t, *s.pos))
+            foot_trace.append(s.foot_pos.copy())
+            if out.mode == ESTOP or abs(roll) > 0.5 or abs(pitch) > 0.5 or h < 0.06:
+                fell, reason = True, out.reason or f"roll {roll:.2f} pitch {pitch:.2f} height {h:.3f}"
+                break
+            if xmax - s.pos[0] < stop_margin:
+                reason = "reached the end of the terrain"
+                break
+        end = w.body_pose().pos.copy()
+        return RunResult(self.terrain.name, self.sim.time, start, end, fell, reason,
+                         self.core.gait.steps_done, max_tilt, min_h, np.array(body_trace),
+                         np.array(foot_trace), walk_time)
+

@@ -1,0 +1,94 @@
+"""Safety, as its own small layer around the controller (after Cheetah-Software).
+
+pre_check: decides, before the controller runs, whether it may run at all: e-stop, stale
+state (hold, then damp), tilt beyond the limit (e-stop). post_check: looks at what the
+controller produced: non-finite values become damping, set-points are clamped into the
+joint limits, gains into their bounds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.frames import quat_to_rpy
+from common.model import MODE_DAMP, MODE_LIMP, MODE_PD, load_model
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    stale_after: float = 0.050      # BODY_POSE or JOINT_STATE older than this: hold
+    damp_after: float = 0.300       # ... stale this long: damp
+    max_tilt: float = 0.5           # roll or pitch beyond this: e-stop
+    limit_margin: float = 0.01      # keep set-points this far inside the joint limits, rad
+    max_kp: float = 50.0
+    max_kd: float = 2.0
+    damp_kd: float = 0.3
+
+
+@dataclass
+class Verdict:
+    action: str          # "run", "hold", "damp", "estop"
+    reason: str = ""
+
+
+def pre_check(cfg: SafetyConfig, joint_age: float, pose_age: float, pose_valid: bool,
+              quat, estop: bool, estop_reason: str = "") -> Verdict:
+    if estop:
+        return Verdict("estop", estop_reason or "e-stop")
+    if quat is not None and pose_valid and pose_age <= cfg.stale_after:
+        roll, pitch, _ = quat_to_rpy(quat)
+        if abs(roll) > cfg.max_tilt or abs(pitch) > cfg.max_tilt:
+            return Verdict("estop", f"tilt: roll {roll:.2f}, pitch {pitch:.2f} rad beyond {cfg.max_tilt}")
+    stale = []
+    if joint_age > cfg.stale_after:
+        stale.append(f"JOINT_STATE {joint_age * 1e3:.0f} ms old")
+    if pose_age > cfg.stale_after or not pose_valid:
+        stale.append(f"BODY_POSE {'invalid' if not pose_valid else f'{pose_age * 1e3:.0f} ms old'}")
+    if stale:
+        worst = max(joint_age, pose_age if pose_valid else np.inf)
+        return Verdict("damp" if worst > cfg.damp_after else "hold", ", ".join(stale))
+    return Verdict("run")
+
+
+@dataclass
+class JointCommand:
+    mode: int
+    q_des: np.ndarray
+    qd_des: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    tau_ff: np.ndarray
+
+    @staticmethod
+    def zero() -> "JointCommand":
+        """Every tick starts from this: limp, all zero; a confused controller replays nothing."""
+        z = np.zeros(12)
+        return JointCommand(MODE_LIMP, z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
+
+    @staticmethod
+    def damping(kd: float) -> "JointCommand":
+        c = JointCommand.zero()
+        c.mode = MODE_DAMP
+        c.kd[:] = kd
+        return c
+
+
+def post_check(cfg: SafetyConfig, cmd: JointCommand) -> tuple[JointCommand, str]:
+    """The command made safe to send, and a note when something was changed."""
+    arrays = (cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff)
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        return JointCommand.damping(cfg.damp_kd), "non-finite command replaced by damping"
+    if cmd.mode != MODE_PD:
+        return cmd, ""
+    m = load_model()
+    lo, hi = m.q_min + cfg.limit_margin, m.q_max - cfg.limit_margin
+    note = ""
+    if np.any(cmd.q_des < lo) or np.any(cmd.q_des > hi):
+        note = "set-points clamped to joint limits"
+    cmd.q_des = np.clip(cmd.q_des, lo, hi)
+    cmd.kp = np.clip(cmd.kp, 0.0, cfg.max_kp)
+    cmd.kd = np.clip(cmd.kd, 0.0, cfg.max_kd)
+    cmd.tau_ff = np.clip(cmd.tau_ff, -m.effort, m.effort)
+    return cmd, note

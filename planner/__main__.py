@@ -1,0 +1,236 @@
+"""`trajlib planner` / `python -m planner`: transfer step libraries to new terrain, offline.
+
+Subcommands (each is one `cmd_<name>(args)` function plus its `add_<name>(subparsers)`;
+adding one is adding those two and a line in SUBCOMMANDS):
+
+- `transfer`: match the steps of one or more libraries to a terrain by local height
+  features (paper, section V); writes the transferred library, a JSON report and,
+  with --figure, a picture of the steps on the height map.
+- `pca`: build the PCA basis of the features from boards (the shipped one is built from
+  the project's own boards in data/boards; --real builds one from the real boards).
+- `synthetic`: write a library of steps made from the robot model on a terrain (for
+  trying transfer out without recorded steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from common.atomic import write_text_atomic
+from common.errors import TrajlibError
+from common.library import Library
+from common.terrain import load_terrain, project_board, project_board_names, real_board
+
+from .features import DEFAULT_BASIS, PCABasis, PlannerError, build_basis
+
+log = logging.getLogger("planner")
+
+PROG = "trajlib planner"
+
+
+# ---------------------------------------------------------------- transfer
+
+
+def add_transfer(sub):
+    from .transfer import DEFAULT_THRESHOLD, DEFAULT_THRESHOLD_LATTICE
+    p = sub.add_parser("transfer", help="match library steps to a new terrain by local height features",
+                       description="Transfer step libraries to a new terrain (paper, section V). Each step's "
+                       "local height profile on the terrain it was recorded on is matched against candidate "
+                       "local frames over the whole new map; the step moves to its best match unless the "
+                       "distance is above --threshold. Reads libraries (.npz) and terrain specs; writes the "
+                       "transferred library, a JSON report and optionally a figure.")
+    p.add_argument("--library", "-l", action="append", required=True, metavar="L",
+                   help="source library .npz (repeat for several; their steps are transferred together)")
+    p.add_argument("--terrain", "-t", required=True, metavar="T",
+                   help="new terrain: a file, a board name or a course spec such as 'real:B,real:C' (docs/terrain.md)")
+    p.add_argument("--source-terrain", action="append", metavar="S",
+                   help="terrain each library was recorded on (default: the library's own 'terrain' field); "
+                   "give once for all libraries or once per --library")
+    p.add_argument("--out", "-o", required=True, metavar="O", help="transferred library .npz to write")
+    p.add_argument("--report", metavar="R", help="JSON report (default: O with suffix .report.json)")
+    p.add_argument("--figure", metavar="F", help="also draw the transferred steps on the height map (PNG)")
+    p.add_argument("--basis", default=str(DEFAULT_BASIS), help="PCA basis .npz (default: %(default)s)")
+    p.add_argument("--threshold", type=float, default=None,
+                   help=f"largest accepted squared PCA distance, m^2 (default {DEFAULT_THRESHOLD}, with "
+                   f"--no-refine {DEFAULT_THRESHOLD_LATTICE}; docs/transfer.md)")
+    p.add_argument("--xy-step", type=float, default=0.01, help="candidate spacing, m (default %(default)s)")
+    p.add_argument("--yaw-step", type=float, default=5.0, help="candidate yaw step, degrees (default %(default)s)")
+    p.add_argument("--yaw-limit", type=float, default=45.0,
+                   help="candidates within this many degrees of +x (default %(default)s)")
+    p.add_argument("--method", choices=("fast", "reference"), default="fast",
+                   help="fast (FFT-free lattice correlation) or reference (direct sampling); same matches")
+    p.add_argument("--max-matches", type=int, default=1,
+                   help="place each step at up to this many separated local minima (default 1: best only)")
+    p.add_argument("--min-separation", type=float, default=0.10,
+                   help="with --max-matches > 1: metres between matches of one step (default %(default)s)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="keep matches on the candidate lattice (no sub-lattice refinement)")
+    p.add_argument("--terrain-dir", help="folder of the real boards (board_<NAME>.npz) for real:NAME specs")
+    p.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is not a TTY")
+    return p
+
+
+def _load_library(path) -> Library:
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise PlannerError(f"{path}: a library must be a .npz file (docs/formats.md)")
+    return Library.load(path)
+
+
+def cmd_transfer(args) -> int:
+    from .transfer import CandidateSpec, transfer
+
+    libs = [_load_library(p) for p in args.library]
+    src_specs = args.source_terrain or []
+    if len(src_specs) not in (0, 1, len(libs)):
+        raise PlannerError(f"{len(src_specs)} --source-terrain for {len(libs)} --library; give one, or one each")
+    terrain = load_terrain(args.terrain, terrain_dir=args.terrain_dir)
+    basis = PCABasis.load(args.basis)
+    spec = CandidateSpec(args.xy_step, float(np.radians(args.yaw_step)), float(np.radians(args.yaw_limit)))
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise PlannerError(f"--out {out}: a library file must end in .npz")
+    steps, reports = [], []
+    for k, (path, lib) in enumerate(zip(args.library, libs)):
+        spec_k = src_specs[k] if len(src_specs) == len(libs) else src_specs[0] if src_specs else lib.terrain
+        if not spec_k:
+            raise PlannerError(f"{path}: the library does not say which terrain it was recorded on; "
+                               f"give --source-terrain")
+        source = load_terrain(spec_k, terrain_dir=args.terrain_dir)
+        res = transfer(lib, source, terrain, basis, threshold=args.threshold, spec=spec, method=args.method,
+                       max_matches=args.max_matches, min_separation=args.min_separation,
+                       refine_matches=not args.no_refine, progress=True if args.progress else None,
+                       name=Path(path).stem)
+        res.report["library_file"] = str(path)
+        res.report["source_terrain_spec"] = spec_k
+        steps += res.library.steps
+        reports.append(res.report)
+    name = "+".join(Path(p).stem for p in args.library) + f"@{terrain.name}"
+    merged = Library(steps, name=name, terrain=args.terrain, source=",".join(args.library),
+                     meta={"transfer": [{k: v for k, v in r.items() if k != "steps"} for r in reports]})
+    merged.save(out)
+    report_path = Path(args.report) if args.report else out.with_suffix(".report.json")
+    report = {"terrain": args.terrain, "out": str(out), "libraries": reports}
+    write_text_atomic(report_path, json.dumps(report, indent=1, default=float) + "\n")
+    matched = sum(r["matched"] for r in reports)
+    total = sum(r["nsteps"] for r in reports)
+    print(f"{matched} of {total} steps matched ({len(steps)} placed) on {terrain.name}; "
+          f"wrote {out} and {report_path}")
+    if args.figure:
+        from .plots import save_transfer_figure
+        save_transfer_figure(args.figure, merged, terrain, title=f"{name}: {len(steps)} of {total} steps")
+        print(f"figure: {args.figure}")
+    return 0
+
+
+# ---------------------------------------------------------------- pca
+
+
+def add_pca(sub):
+    p = sub.add_parser("pca", help="build the PCA basis of the height features from boards",
+                       description="Build the PCA basis of the feature vectors (29 x 16 heights at 0.012 m) "
+                       "from boards at one orientation each, as in the paper, and save it with its "
+                       "provenance. Default: the project's own boards in data/boards.")
+    p.add_argument("--out", "-o", default=str(DEFAULT_BASIS), help="basis .npz to write (default: %(default)s)")
+    p.add_argument("--boards", help="comma-separated project boards (default: all in data/boards)")
+    p.add_argument("--real", nargs="?", const="all", metavar="NAMES",
+                   help="use real boards instead: 'all' or comma-separated names (needs --terrain-dir "
+                   "or $TRAJLIB_TERRAIN_DIR)")
+    p.add_argument("--terrain-dir", help="folder of the real boards")
+    p.add_argument("--components", type=int, default=32, help="components to keep (default %(default)s)")
+    p.add_argument("--variance", type=float, help="instead keep the fewest components explaining this fraction")
+    p.add_argument("--stride", type=float, default=0.012, help="spacing of the sampled windows, m (default %(default)s)")
+    return p
+
+
+def cmd_pca(args) -> int:
+    from common.terrain import default_terrain_dir, real_board_names
+    if args.real:
+        tdir = args.terrain_dir or default_terrain_dir()
+        if tdir is None:
+            raise PlannerError("--real needs --terrain-dir or $TRAJLIB_TERRAIN_DIR")
+        names = real_board_names(tdir) if args.real == "all" else [n.strip() for n in args.real.split(",")]
+        boards = [real_board(n, tdir) for n in names]
+        note = f"real LittleDog boards from {tdir}"
+    else:
+        names = [n.strip() for n in args.boards.split(",")] if args.boards else project_board_names()
+        boards = [project_board(n) for n in names]
+        note = "the project's own generated boards (data/boards)"
+    n_comp = None if args.variance is not None and args.components == 32 else args.components
+    basis = build_basis(boards, n_components=n_comp, variance=args.variance, stride=args.stride, note=note)
+    basis.save(args.out)
+    print(f"PCA basis: {basis.k} components, {100 * basis.explained_fraction:.1f} % of the variance, "
+          f"from {len(boards)} boards ({basis.provenance['n_features']} windows); wrote {args.out}")
+    return 0
+
+
+# ---------------------------------------------------------------- synthetic
+
+
+def add_synthetic(sub):
+    p = sub.add_parser("synthetic", help="write a library of steps made from the robot model on a terrain",
+                       description="Standing stances placed on a terrain with one leg swinging (planner/synthetic.py): "
+                       "random poses, or --course for walks along +x (the benchmark's 171 steps).")
+    p.add_argument("--terrain", "-t", required=True)
+    p.add_argument("--out", "-o", required=True)
+    p.add_argument("-n", type=int, default=40, help="number of steps (default %(default)s)")
+    p.add_argument("--course", action="store_true", help="walks along +x instead of random poses")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--terrain-dir")
+    return p
+
+
+def cmd_synthetic(args) -> int:
+    from . import synthetic
+    terrain = load_terrain(args.terrain, terrain_dir=args.terrain_dir)
+    if args.course:
+        lib = synthetic.course_library(terrain, n=args.n, seed=args.seed, name=Path(args.out).stem)
+    else:
+        lib = synthetic.standing_library(terrain, synthetic.random_poses(terrain, args.n, seed=args.seed),
+                                         name=Path(args.out).stem)
+    lib.terrain = args.terrain
+    lib.save(args.out)
+    print(f"{len(lib)} steps on {terrain.name}; wrote {args.out}")
+    return 0
+
+
+# name -> (add parser, run)
+SUBCOMMANDS = {
+    "transfer": (add_transfer, cmd_transfer),
+    "pca": (add_pca, cmd_pca),
+    "synthetic": (add_synthetic, cmd_synthetic),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=PROG, description="The planner, offline: transfer step libraries to a new "
+                                 "terrain by local height features (and, later, search to a goal).")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (add, run) in SUBCOMMANDS.items():
+        add(sub).set_defaults(run=run)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "run", None):
+        ap.print_help()
+        return 2
+    try:
+        return int(args.run(args) or 0)
+    except TrajlibError as e:
+        print(f"{PROG} {args.command}: error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(levelname).1s %(name)s: %(message)s")
+    raise SystemExit(main())

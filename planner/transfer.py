@@ -1,0 +1,670 @@
+"""Library transfer (paper, section V): place each step where the new terrain looks the same.
+
+For every step of a source library, its feature (the terrain around its local frame on the
+terrain it was recorded on, see features.py) is projected into the PCA space. Candidate
+local frames are laid over the whole new map (a lattice of positions at each yaw within
+pi/4 of +x) and projected the same way. Each step goes to the candidate at the smallest
+squared distance, unless that distance is above a threshold; then every state of the step
+is expressed in its own local frame and put back into the world through the matched one.
+
+Candidates (docs/transfer.md): for each yaw theta in {k * yaw_step, |k * yaw_step| <=
+yaw_limit} the centres form a square lattice of spacing xy_step turned by theta about the
+map centre, `c = centre + R(theta) (a, b) * xy_step` for integers a, b; a candidate whose
+window is not wholly on the map is excluded. Aligning the lattice with the yaw is what lets
+the fast matcher share samples between windows.
+
+Two matchers produce the same candidates and the same projections:
+
+- `reference_candidates` samples every candidate's 464 heights from the map (clear, slow);
+- `fast_candidates` resamples the map once per yaw onto a grid aligned with that yaw whose
+  spacing g divides both the feature spacing (0.012 m) and xy_step (0.002 m for 1 cm),
+  with the same bilinear interpolation of the original map, so every window of every
+  candidate is a strided sub-array of that grid; all projections of one yaw are then one
+  matrix product (the correlation of the rotated map with each basis vector as a 29 x 16
+  kernel, evaluated only where candidates are). The per-window mean is one more kernel, so
+  the result is exact for any basis, and the mean drops out when the basis is orthogonal
+  to the all-ones vector.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from concurrent.futures import ThreadPoolExecutor
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from common.frames import Pose
+from common.library import Library, Step
+from common.terrain import HeightMap
+
+from .features import (GRID, FeatureGrid, LocalFrame, PCABasis, PlannerError, check_map,
+                       local_frame, raw_window, window_inside)
+
+log = logging.getLogger(__name__)
+
+#: Default match threshold on the squared PCA distance, m^2 (sum over 464 samples), for
+#: refined matches: an RMS height difference over the window of sqrt(0.005 / 464) = 3.3 mm.
+#: Chosen from the scores of true matches (at most 7e-4) and of unrelated boards (at least
+#: 0.010), see docs/transfer.md.
+DEFAULT_THRESHOLD = 0.005
+#: Without refinement a true match is off the lattice by up to half a step and scores up
+#: to ~0.024 (same data): this default applies then.
+DEFAULT_THRESHOLD_LATTICE = 0.03
+#: Tie tolerance on distances (m^2): candidates this close to the best are equally good
+#: (flat ground), and the one nearest the step's own pose wins, in both matchers alike.
+TIE_ABS, TIE_REL = 1e-12, 1e-9
+#: With refinement, lattice minima up to this many thresholds are kept for the multi-match
+#: search: on the lattice a true match scores up to ~5 times the default threshold.
+LATTICE_SLACK = 6.0
+
+
+@dataclass(frozen=True)
+class CandidateSpec:
+    """Where candidate local frames are laid on the new map."""
+
+    xy_step: float = 0.01
+    yaw_step: float = float(np.radians(5.0))
+    yaw_limit: float = float(np.pi / 4)
+
+    def __post_init__(self):
+        if not (self.xy_step > 0 and self.yaw_step > 0 and 0 <= self.yaw_limit <= np.pi):
+            raise PlannerError(f"candidate steps must be positive and the yaw limit in [0, pi]: {self}")
+
+    def yaws(self) -> np.ndarray:
+        k = int(np.floor(self.yaw_limit / self.yaw_step + 1e-9))
+        return np.arange(-k, k + 1) * self.yaw_step
+
+    def as_dict(self) -> dict:
+        return {"xy_step": self.xy_step, "yaw_step": self.yaw_step, "yaw_limit": self.yaw_limit}
+
+
+@dataclass
+class CandidateBlock:
+    """The valid candidates of one yaw: lattice indices, centres, window means, projections."""
+
+    yaw: float
+    a: np.ndarray
+    b: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    mean: np.ndarray        # mean window height (sets the z of a matched frame)
+    proj: np.ndarray        # (n, k) PCA coordinates
+
+    def __len__(self):
+        return len(self.a)
+
+
+@dataclass
+class Match:
+    """One placement of a source step on the new map."""
+
+    x: float
+    y: float
+    yaw: float
+    score: float            # squared PCA distance, m^2
+    mean: float             # mean height of the matched window
+
+    @property
+    def rms(self) -> float:
+        """Score as an RMS height difference over the window, metres."""
+        return float(np.sqrt(max(self.score, 0.0) / GRID.size))
+
+
+# ---------------------------------------------------------------- candidates
+
+
+def lattice(hm: HeightMap, spec: CandidateSpec, yaw: float, grid: FeatureGrid = GRID):
+    """Valid lattice indices (a, b) and centres (x, y) of the candidates at `yaw`.
+
+    Per lattice row b the range of a whose centre keeps the window on the map is an
+    interval (the map is a rectangle); it is widened by one and the exact test
+    `window_inside` decides, so both matchers see exactly the same candidates.
+    """
+    xmin, xmax, ymin, ymax = hm.extent
+    xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
+    hx, hy = grid.half_extent
+    c, s = np.cos(yaw), np.sin(yaw)
+    ex, ey = abs(c) * hx + abs(s) * hy, abs(s) * hx + abs(c) * hy
+    n = int(np.ceil(np.hypot(xmax - xmin, ymax - ymin) / 2 / spec.xy_step)) + 1
+    b = np.arange(-n, n + 1)
+    step = spec.xy_step
+    lo, hi = np.full(b.size, -float(n)), np.full(b.size, float(n))
+    # x = xc + c a step - s b step in [xmin + ex, xmax - ex]; y = yc + s a step + c b step likewise.
+    for coef, base, bmin, bmax in ((c, xc - s * b * step, xmin + ex, xmax - ex),
+                                   (s, yc + c * b * step, ymin + ey, ymax - ey)):
+        if abs(coef) < 1e-12:
+            bad = (base < bmin - 1e-9) | (base > bmax + 1e-9)
+            hi[bad] = lo[bad] - 1
+            continue
+        e1, e2 = (bmin - base) / (coef * step), (bmax - base) / (coef * step)
+        lo = np.maximum(lo, np.minimum(e1, e2))
+        hi = np.minimum(hi, np.maximum(e1, e2))
+    lo, hi = np.floor(lo).astype(np.intp) - 1, np.ceil(hi).astype(np.intp) + 1
+    count = np.maximum(hi - lo + 1, 0)
+    B = np.repeat(b, count)
+    A = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + np.repeat(lo, count)
+    x, y = lattice_centres(hm, spec, yaw, A, B)
+    ok = window_inside(hm, x, y, yaw, grid)
+    return A[ok], B[ok], x[ok], y[ok]
+
+
+def lattice_centres(hm, spec, yaw, a, b):
+    xmin, xmax, ymin, ymax = hm.extent
+    xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
+    c, s = np.cos(yaw), np.sin(yaw)
+    xi, eta = np.asarray(a) * spec.xy_step, np.asarray(b) * spec.xy_step
+    return xc + c * xi - s * eta, yc + s * xi + c * eta
+
+
+def count_candidates(hm, spec=CandidateSpec(), grid=GRID) -> int:
+    return int(sum(len(lattice(hm, spec, yaw, grid)[0]) for yaw in spec.yaws()))
+
+
+def reference_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = CandidateSpec(),
+                         chunk: int = 4096) -> Iterator[CandidateBlock]:
+    """Candidates by direct sampling: each window's 464 heights, minus their mean, projected."""
+    grid = basis.grid
+    check_map(hm, grid)
+    for yaw in spec.yaws():
+        a, b, x, y = lattice(hm, spec, yaw, grid)
+        means, projs = [], []
+        for k in range(0, len(a), chunk):
+            w = raw_window(hm, x[k:k + chunk], y[k:k + chunk], yaw, grid)
+            m = w.mean(axis=1)
+            means.append(m)
+            projs.append(basis.project(w - m[:, None]))
+        mean = np.concatenate(means) if means else np.zeros(0)
+        proj = np.concatenate(projs) if projs else np.zeros((0, basis.k))
+        yield CandidateBlock(float(yaw), a, b, x, y, mean, proj)
+
+
+def _commensurate(step: float, grid: FeatureGrid, max_q: int = 120):
+    """(q, m): a grid spacing g = spacing / q with step = m g and the window centre on it."""
+    for q in range(1, max_q + 1):
+        if (q * (grid.nx - 1)) % 2 or (q * (grid.ny - 1)) % 2:
+            continue
+        m = step * q / grid.spacing
+        if m >= 0.5 and abs(m - round(m)) < 1e-6:
+            return q, int(round(m))
+    return None
+
+
+def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = CandidateSpec(),
+                    workers: int | None = None) -> Iterator[CandidateBlock]:
+    """The same candidates as `reference_candidates`, from one resampled grid per yaw.
+
+    Yaws are independent; `workers` threads (default: the number of cores, at most 4)
+    work on them at once, since NumPy releases the GIL in the sampling and the products.
+    Blocks come out in yaw order whatever the number of workers.
+    """
+    grid = basis.grid
+    check_map(hm, grid)
+    n = grid.size
+    # Kernels: the basis vectors and the mean; the projection of a raw window w is
+    # C w - (C 1) mean(w) - C mu, exact whatever the basis.
+    kernels = np.vstack([basis.components, np.full(n, 1.0 / n)]).T      # (n, k + 1)
+    c_ones = basis.components.sum(axis=1)
+    c_mu = basis.components @ basis.mean
+    sub = _commensurate(spec.xy_step, grid)
+    if sub is None:
+        log.warning("xy_step %g is not commensurate with the feature spacing %g: the fast matcher "
+                    "samples every window directly (still exact, not faster)", spec.xy_step, grid.spacing)
+
+    def block(yaw):
+        a, b, x, y = lattice(hm, spec, yaw, grid)
+        if len(a) == 0:
+            return CandidateBlock(float(yaw), a, b, x, y, np.zeros(0), np.zeros((0, basis.k)))
+        if sub is None:
+            W = raw_window(hm, x, y, yaw, grid)
+        else:
+            W = _lattice_windows(hm, spec, yaw, a, b, sub, grid)
+        out = W @ kernels
+        mean = out[:, -1]
+        proj = out[:, :-1] - mean[:, None] * c_ones - c_mu
+        return CandidateBlock(float(yaw), a, b, x, y, mean.copy(), proj)
+
+    yaws = spec.yaws()
+    workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    if workers == 1:
+        for yaw in yaws:
+            yield block(yaw)
+        return
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        # At most `workers` blocks ahead, so memory stays a few blocks whatever the yaw count.
+        pending = [pool.submit(block, yaw) for yaw in yaws[:workers]]
+        for k in range(len(yaws)):
+            blk = pending.pop(0).result()
+            if k + workers < len(yaws):
+                pending.append(pool.submit(block, yaws[k + workers]))
+            yield blk
+
+
+def _sampler(hm: HeightMap):
+    """HeightMap.height, or for a regular grid the same bilinear formula without its fix-ups.
+
+    Both interpolate between the same four samples with the same weights; on a regular
+    axis (every board and course the project makes) the results agree to ~1e-14 m, and
+    the lean form is about a third faster on the millions of points of the fast matcher.
+    """
+    x, y = hm.x, hm.y
+    nx, ny = x.size, y.size
+    dx, dy = (x[-1] - x[0]) / (nx - 1), (y[-1] - y[0]) / (ny - 1)
+    regular = (np.max(np.abs(x - (x[0] + dx * np.arange(nx)))) < 1e-9 * dx
+               and np.max(np.abs(y - (y[0] + dy * np.arange(ny)))) < 1e-9 * dy)
+    if not regular:
+        return hm.height
+    zf = hm.z.ravel()
+    x0, y0, idx, idy = x[0], y[0], 1.0 / dx, 1.0 / dy
+
+    def height(X, Y):
+        fx = (np.clip(X, x[0], x[-1]) - x0) * idx
+        fy = (np.clip(Y, y[0], y[-1]) - y0) * idy
+        ix = np.minimum(fx.astype(np.intp), nx - 2)
+        iy = np.minimum(fy.astype(np.intp), ny - 2)
+        fx -= ix
+        fy -= iy
+        k = iy * nx + ix
+        lo = zf[k]
+        lo += (zf[k + 1] - lo) * fx
+        k += nx
+        hi = zf[k]
+        hi += (zf[k + 1] - hi) * fx
+        hi -= lo
+        hi *= fy
+        hi += lo
+        return hi
+    return height
+
+
+def _lattice_windows(hm, spec, yaw, a, b, sub, grid):
+    """Raw windows (len(a), n) of lattice candidates, from the map resampled at g along yaw.
+
+    The grid point (kx, ky) is at centre + R(yaw) (kx, ky) g; candidate (a, b) takes the
+    points (a m + i q - ox, b m + j q - oy). Only grid points on the map are sampled
+    (a valid window never reaches beyond it).
+    """
+    q, m = sub
+    g = grid.spacing / q
+    ox, oy = q * (grid.nx - 1) // 2, q * (grid.ny - 1) // 2
+    xmin, xmax, ymin, ymax = hm.extent
+    xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
+    a0, b0 = int(a.min()), int(b.min())
+    kx0, kx1 = a0 * m - ox, int(a.max()) * m + ox
+    ky = np.arange(b0 * m - oy, int(b.max()) * m + oy + 1)
+    c, s = np.cos(yaw), np.sin(yaw)
+    eta = ky * g
+    # Per row of the grid, the range of kx on the map: x and y each bound xi by a slab.
+    lo = np.full(len(ky), float(kx0))
+    hi = np.full(len(ky), float(kx1))
+    tol = 1e-9
+    for coef, base, bmin, bmax in ((c, xc - s * eta, xmin, xmax), (s, yc + c * eta, ymin, ymax)):
+        if abs(coef) < 1e-15:
+            continue
+        e1, e2 = (bmin - tol - base) / (coef * g), (bmax + tol - base) / (coef * g)
+        lo = np.maximum(lo, np.minimum(e1, e2))
+        hi = np.minimum(hi, np.maximum(e1, e2))
+    lo, hi = np.ceil(lo - 1e-9).astype(np.intp), np.floor(hi + 1e-9).astype(np.intp)
+    count = np.maximum(hi - lo + 1, 0)
+    rows = np.repeat(np.arange(len(ky)), count)
+    cols = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + np.repeat(lo, count)
+    xi = cols * g
+    er = eta[rows]
+    Z = np.zeros((len(ky), kx1 - kx0 + 1))
+    Z[rows, cols - kx0] = _sampler(hm)(xc + c * xi - s * er, yc + s * xi + c * er)
+    view = sliding_window_view(Z, ((grid.ny - 1) * q + 1, (grid.nx - 1) * q + 1))[:, :, ::q, ::q]
+    return view[(b - b0) * m, (a - a0) * m].reshape(len(a), grid.size)
+
+
+CANDIDATE_METHODS: dict[str, Callable] = {"reference": reference_candidates, "fast": fast_candidates}
+
+
+# ---------------------------------------------------------------- steps
+
+
+@dataclass
+class StepFeature:
+    """A source step seen by the matcher: its local frame on the source terrain and PCA coordinates."""
+
+    frame: LocalFrame
+    mean: float             # mean source-window height
+    proj: np.ndarray        # (k,)
+
+
+def step_features(steps: Sequence[Step], source: HeightMap, basis: PCABasis):
+    """Per step: a StepFeature, or a string saying why the step cannot be matched."""
+    out = []
+    for k, st in enumerate(steps):
+        try:
+            fr = local_frame(st.start_feet)
+        except PlannerError as e:
+            out.append(f"no local frame: {e}")
+            continue
+        if not bool(window_inside(source, fr.x, fr.y, fr.yaw, basis.grid)):
+            out.append("its window leaves the source terrain")
+            continue
+        w = raw_window(source, fr.x, fr.y, fr.yaw, basis.grid)
+        m = float(w.mean())
+        out.append(StepFeature(fr, m, basis.project(w - m)))
+    return out
+
+
+# ---------------------------------------------------------------- matching
+
+
+def _tie_metric(fx, fy, fyaw, bx, by, byaw):
+    """Preference among equally good candidates: nearest the step's own frame (yaw at 0.1 m/rad)."""
+    return (bx - fx) ** 2 + (by - fy) ** 2 + (0.1 * (byaw - fyaw)) ** 2
+
+
+def _sq_dist(S, P):
+    """Squared distances (len(S), len(P)) between rows, from the difference (exact, no cancellation)."""
+    d = S[:, None, :] - P[None, :, :]
+    return np.einsum("ijk,ijk->ij", d, d)
+
+
+def _sq_dist_fast(S, S2, P):
+    """|s|^2 + |p|^2 - 2 s.p for all pairs, in place in one (len(S), len(P)) array."""
+    D = S @ P.T
+    D *= -2.0
+    D += S2[:, None]
+    D += np.einsum("ij,ij->i", P, P)[None, :]
+    return np.maximum(D, 0.0, out=D)
+
+
+def best_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock],
+                 progress: Callable[[int], None] | None = None):
+    """Per step, the best candidate over all blocks (ties: nearest the step's own frame).
+
+    Returns (best, count): best is (nsteps, 5), rows x, y, yaw, score, mean; count is the
+    number of candidates. Distances are |s|^2 + |p|^2 - 2 s.p (one matrix product per
+    yaw); its rounding error (~1e-16 of |s|^2) is far below the tie tolerance.
+    """
+    S = np.array([f.proj for f in feats]).reshape(len(feats), -1)
+    S2 = np.einsum("ij,ij->i", S, S)
+    fx = np.array([f.frame.x for f in feats])
+    fy = np.array([f.frame.y for f in feats])
+    fyaw = np.array([f.frame.yaw for f in feats])
+    best = np.full((len(feats), 5), np.nan)
+    best[:, 3] = np.inf
+    tie = np.full(len(feats), np.inf)
+    count = 0
+    for bi, blk in enumerate(blocks):
+        count += len(blk)
+        if len(blk) == 0 or len(feats) == 0:
+            if progress:
+                progress(bi)
+            continue
+        D = _sq_dist_fast(S, S2, blk.proj)
+        # Candidates tied with each row's minimum; the one nearest the step's frame wins.
+        # Rows with a single minimum (rough ground) need no more than the argmin.
+        j = D.argmin(axis=1)
+        i = np.arange(len(feats))
+        dk = D[i, j]
+        tied_rows = np.flatnonzero((D <= (dk + TIE_ABS + TIE_REL * dk)[:, None]).sum(axis=1) > 1)
+        c = j.copy()
+        for r in tied_rows:
+            cand = np.flatnonzero(D[r] <= dk[r] + TIE_ABS + TIE_REL * dk[r])
+            t = _tie_metric(fx[r], fy[r], fyaw[r], blk.x[cand], blk.y[cand], blk.yaw)
+            c[r] = cand[int(np.argmin(t))]
+        tk = _tie_metric(fx, fy, fyaw, blk.x[c], blk.y[c], blk.yaw)
+        cur = best[i, 3]
+        tol = TIE_ABS + TIE_REL * np.where(np.isfinite(cur), cur, 0.0)
+        better = dk < cur - tol
+        tied = ~better & (dk <= cur + tol) & (tk < tie[i])
+        up = better | tied
+        i, c = i[up], c[up]
+        best[i] = np.column_stack([blk.x[c], blk.y[c], np.full(len(c), blk.yaw), dk[up], blk.mean[c]])
+        tie[i] = tk[up]
+        if progress:
+            progress(bi)
+    return best, count
+
+
+def multi_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock], threshold: float,
+                  max_matches: int, min_separation: float,
+                  progress: Callable[[int], None] | None = None):
+    """Per step, up to `max_matches` separated local minima below `threshold` (the Discussion).
+
+    Greedy: the best remaining candidate is taken, then every candidate (at any yaw)
+    within `min_separation` metres of it in XY is removed, until none is left below the
+    threshold. The first match is the best match. Returns (list of lists of Match, count).
+    """
+    blks = []
+    for bi, blk in enumerate(blocks):
+        blks.append(blk)
+        if progress:
+            progress(bi)
+    X = np.concatenate([b.x for b in blks]) if blks else np.zeros(0)
+    Y = np.concatenate([b.y for b in blks]) if blks else np.zeros(0)
+    YAW = np.concatenate([np.full(len(b), b.yaw) for b in blks]) if blks else np.zeros(0)
+    MEAN = np.concatenate([b.mean for b in blks]) if blks else np.zeros(0)
+    P = np.concatenate([b.proj for b in blks]) if blks else np.zeros((0, 1))
+    out = []
+    for f in feats:
+        matches = []
+        if len(X):
+            d = _sq_dist_fast(f.proj[None, :], np.array([f.proj @ f.proj]), P)[0]
+            alive = d <= threshold * (1 + 1e-6) + 1e-9
+            while len(matches) < max_matches and alive.any():
+                idx = np.flatnonzero(alive)
+                dd = _sq_dist(f.proj[None, :], P[idx])[0]
+                ok = dd <= threshold
+                if not ok.any():
+                    break
+                idx, dd = idx[ok], dd[ok]
+                dm = dd.min()
+                keep = dd <= dm + TIE_ABS + TIE_REL * dm
+                t = _tie_metric(f.frame.x, f.frame.y, f.frame.yaw, X[idx[keep]], Y[idx[keep]], YAW[idx[keep]])
+                j = idx[keep][int(np.argmin(t))]
+                matches.append(Match(float(X[j]), float(Y[j]), float(YAW[j]), float(dd[keep][np.argmin(t)]),
+                                     float(MEAN[j])))
+                alive &= (X - X[j]) ** 2 + (Y - Y[j]) ** 2 >= min_separation ** 2
+        out.append(matches)
+    return out, len(X)
+
+
+def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABasis,
+           spec: CandidateSpec, iterations: int = 10) -> list[Match]:
+    """Improve matches below the candidate lattice by a batched compass search in (x, y, yaw).
+
+    Starts at half the lattice steps and halves a step size when no move improves the
+    score; moves keep the window on the map and the yaw within the limit. All matches
+    move together, so the cost is one sampling call per iteration.
+    """
+    if not matches:
+        return []
+    grid = basis.grid
+    n = len(matches)
+    P = np.array([[m.x, m.y, m.yaw] for _, m in matches])
+    score = np.array([m.score for _, m in matches])
+    S = np.array([feats[i].proj for i, _ in matches])
+    h = np.tile([spec.xy_step / 2, spec.xy_step / 2, spec.yaw_step / 2], (n, 1))
+    moves = np.vstack([np.eye(3), -np.eye(3)])                          # (6, 3)
+    for _ in range(iterations):
+        T = P[:, None, :] + moves[None, :, :] * h[:, None, :]            # (n, 6, 3)
+        ok = window_inside(hm, T[..., 0], T[..., 1], T[..., 2], grid) & (np.abs(T[..., 2]) <= spec.yaw_limit + 1e-12)
+        w = raw_window(hm, T[..., 0], T[..., 1], T[..., 2], grid)       # (n, 6, size)
+        proj = basis.project(w - w.mean(axis=-1, keepdims=True))
+        d = np.einsum("ijk,ijk->ij", proj - S[:, None, :], proj - S[:, None, :])
+        d[~ok] = np.inf
+        j = np.argmin(d, axis=1)
+        dj = d[np.arange(n), j]
+        improve = dj < score
+        P[improve] = T[np.arange(n), j][improve]
+        score[improve] = dj[improve]
+        h[~improve] /= 2
+    w = raw_window(hm, P[:, 0], P[:, 1], P[:, 2], grid)
+    means = w.mean(axis=-1)
+    return [Match(float(P[i, 0]), float(P[i, 1]), float(P[i, 2]), float(score[i]), float(means[i]))
+            for i in range(n)]
+
+
+# ---------------------------------------------------------------- transfer
+
+
+class Progress:
+    """A one-line progress bar on stderr (shown on a TTY or when forced)."""
+
+    def __init__(self, total: int, label: str = "transfer", enabled: bool | None = None, stream=None):
+        self.total, self.label = max(int(total), 1), label
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.t0 = time.perf_counter()
+
+    def __call__(self, i: int):
+        if not self.enabled:
+            return
+        done = min(i + 1, self.total)
+        width = 30
+        fill = int(width * done / self.total)
+        el = time.perf_counter() - self.t0
+        self.stream.write(f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {done}/{self.total} {el:5.1f} s")
+        if done == self.total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def transfer_pose(feat: StepFeature, match: Match) -> Pose:
+    """The rigid motion taking the step's local frame onto the matched frame.
+
+    The matched frame's z keeps the step's height above the mean of its window: the
+    feature is zero-mean, so the match says nothing about z beyond that.
+    """
+    src = feat.frame
+    z = match.mean + (src.z - feat.mean)
+    dst = LocalFrame(match.x, match.y, z, match.yaw)
+    return dst.pose().compose(src.pose().inverse())
+
+
+@dataclass
+class TransferResult:
+    library: Library
+    report: dict
+    matches: list = field(default_factory=list)   # per source step: list of Match (empty: unmatched)
+
+
+def transfer_library(library: Library, source: HeightMap, terrain: HeightMap, basis: PCABasis | None = None,
+                     threshold: float | None = None, spec: CandidateSpec = CandidateSpec(),
+                     method: str = "fast", max_matches: int = 1, min_separation: float = 0.10,
+                     refine_matches: bool = True, progress: bool | None = False,
+                     name: str | None = None) -> tuple[Library, dict]:
+    """Transfer `library` (recorded on `source`) to `terrain`; returns (new Library, report).
+
+    `max_matches` > 1 places a step at up to that many separated local minima below the
+    threshold, `min_separation` metres apart. Unmatched steps are left out of the new
+    library and listed in the report with the reason and their best score.
+    """
+    res = transfer(library, source, terrain, basis, threshold, spec, method, max_matches, min_separation,
+                   refine_matches, progress, name)
+    return res.library, res.report
+
+
+def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCABasis | None = None,
+             threshold: float | None = None, spec: CandidateSpec = CandidateSpec(),
+             method: str = "fast", max_matches: int = 1, min_separation: float = 0.10,
+             refine_matches: bool = True, progress: bool | None = False,
+             name: str | None = None) -> TransferResult:
+    """`transfer_library` with the matches themselves (TransferResult)."""
+    if not isinstance(library, Library):
+        raise PlannerError(f"transfer: library must be a Library, got {type(library).__name__}")
+    for label, hm in (("source terrain", source), ("terrain", terrain)):
+        if not isinstance(hm, HeightMap):
+            raise PlannerError(f"transfer: {label} must be a HeightMap, got {type(hm).__name__}")
+    if method not in CANDIDATE_METHODS:
+        raise PlannerError(f"unknown matcher {method!r}; use one of {sorted(CANDIDATE_METHODS)}")
+    if max_matches < 1:
+        raise PlannerError(f"max_matches must be >= 1, got {max_matches}")
+    basis = basis if basis is not None else PCABasis.load()
+    basis.check_grid(basis.grid)
+    check_map(terrain, basis.grid)
+    if threshold is None:
+        threshold = DEFAULT_THRESHOLD if refine_matches else DEFAULT_THRESHOLD_LATTICE
+    t0 = time.perf_counter()
+    name = name if name is not None else (library.name or library.source or "library")
+
+    feats = step_features(library.steps, source, basis)
+    good = [i for i, f in enumerate(feats) if isinstance(f, StepFeature)]
+    gfeats = [feats[i] for i in good]
+    bar = Progress(len(spec.yaws()), f"transfer {len(library)} steps", enabled=progress)
+    blocks = CANDIDATE_METHODS[method](terrain, basis, spec)
+    # Lattice candidates first (best, or separated minima below a looser bound, so that
+    # refinement can bring them under the threshold); the threshold is applied last.
+    lattice_bound = threshold * (LATTICE_SLACK if refine_matches else 1.0)
+    per_step: list[list[Match]] = [[] for _ in feats]
+    if max_matches == 1:
+        best, count = best_matches(gfeats, blocks, bar)
+        for gi, i in enumerate(good):
+            if np.isfinite(best[gi, 3]):
+                per_step[i] = [Match(*best[gi])]
+    else:
+        mm, count = multi_matches(gfeats, blocks, lattice_bound, max_matches, min_separation, bar)
+        for gi, i in enumerate(good):
+            per_step[i] = mm[gi]
+    t_match = time.perf_counter() - t0
+    if refine_matches:
+        flat = [(i, m) for i in range(len(feats)) for m in per_step[i]]
+        refined = iter(refine(flat, feats, terrain, basis, spec))
+        per_step = [[next(refined) for _ in per_step[i]] for i in range(len(feats))]
+    best_pose = {i: min(p, key=lambda m: m.score) for i, p in enumerate(per_step) if p}
+    per_step = [sorted((m for m in p if m.score <= threshold), key=lambda m: m.score) for p in per_step]
+    best_score = {i: m.score for i, m in best_pose.items()}
+    out_steps, report_steps = [], []
+    for i, st in enumerate(library.steps):
+        entry = {"step": i, "matched": bool(per_step[i])}
+        f = feats[i]
+        if isinstance(f, str):
+            entry["reason"] = f
+        else:
+            entry["source_frame"] = {"x": f.frame.x, "y": f.frame.y, "yaw": f.frame.yaw}
+            if i in best_pose:
+                bm = best_pose[i]
+                entry.update(x=bm.x, y=bm.y, yaw=bm.yaw, score=bm.score, rms=bm.rms)
+            if not per_step[i]:
+                entry["reason"] = ("no candidate window fits on the terrain" if count == 0 else
+                                   "no candidate below the threshold" if i not in best_pose else
+                                   f"best score {best_score[i]:.4g} above the threshold {threshold:.4g}")
+        placed = []
+        for m in per_step[i]:
+            T = transfer_pose(f, m)
+            new = st.transformed(T, origin="transferred", source_library=name, source_step=i,
+                                 match_score=m.score)
+            out_steps.append(new)
+            placed.append({"x": m.x, "y": m.y, "z": float(T.apply(np.array([f.frame.x, f.frame.y, f.frame.z]))[2]),
+                           "yaw": m.yaw, "score": m.score, "rms": m.rms, "index": len(out_steps) - 1})
+        if placed:
+            entry["z"] = placed[0]["z"]
+            if max_matches > 1:
+                entry["matches"] = placed
+        report_steps.append(entry)
+
+    n_matched = sum(1 for p in per_step if p)
+    wall = time.perf_counter() - t0
+    report = {
+        "library": name, "source_terrain": source.name, "terrain": terrain.name,
+        "method": method, "threshold": threshold, "candidates": dict(spec.as_dict(), count=int(count)),
+        "max_matches": max_matches, "min_separation": min_separation, "refined": bool(refine_matches),
+        "basis": {k: basis.provenance.get(k) for k in ("path", "n_components", "explained_fraction", "created")},
+        "nsteps": len(library), "matched": n_matched, "placed": len(out_steps),
+        "time_match_s": t_match, "time_total_s": wall, "steps": report_steps,
+    }
+    log.info("transfer %s -> %s: %d of %d steps matched (%d placements), %d candidates, %.2f s",
+             name, terrain.name, n_matched, len(library), len(out_steps), count, wall)
+    meta = {"transfer": {k: v for k, v in report.items() if k != "steps"}}
+    lib = Library(out_steps, name=f"{name}@{terrain.name}", terrain=str(terrain.meta.get("spec", terrain.name)),
+                  source=name, meta=meta)
+    matches = per_step
+    return TransferResult(lib, report, matches)
+
+
+__all__ = [
+    "CandidateSpec", "CandidateBlock", "Match", "StepFeature", "TransferResult", "DEFAULT_THRESHOLD",
+    "lattice", "count_candidates", "reference_candidates", "fast_candidates", "step_features",
+    "best_matches", "multi_matches", "refine", "transfer_pose", "transfer_library", "transfer",
+    "Progress",
+]

@@ -1,0 +1,310 @@
+"""`trajlib sim` / `python -m sim_bridge`: the MuJoCo LittleDog over the real wire protocols.
+
+Stands in for the robot and the motion-capture system: 12 emulated MIT-mode actuators on a
+python-can bus (default udp_multicast on loopback), the body pose as MAVLink ATT_POS_MOCAP
+over UDP (default 127.0.0.1:14551), and ground truth SIM_STATE on LCM (tests and tools
+only). The functional core is sim_bridge.core.SimCore; this shell owns the sockets, the
+clock and the signals. See docs/sim.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import logging
+import math
+import os
+import queue
+import signal
+import socket
+import sys
+import threading
+import time
+
+from common.errors import TrajlibError
+
+log = logging.getLogger("sim_bridge")
+
+DESCRIPTION = """\
+MuJoCo simulator bridge: a LittleDog on a terrain height map that speaks the robot's and the
+motion-capture system's wire protocols, so the driver, the mocap bridge and the executor run
+unchanged against it.
+
+Reads:     MIT-mode CAN frames for the actuators in --actuators (enter/exit motor mode, zero,
+           PD set-points), on --can-interface/--can-channel (default udp_multicast on loopback).
+Sends:     a CAN reply to every frame (to host id 0); MAVLink ATT_POS_MOCAP to --mavlink-out
+           (NED frame of the [mocap] frame in --config); LCM SIM_STATE (ground truth, tests
+           and tools only) to LCM_DEFAULT_URL.
+The robot starts standing at --start, held there until the first command frame
+([start] hold). Real time by default (--speed); the achieved real-time factor is logged.
+"""
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(prog="trajlib sim", description=DESCRIPTION,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--terrain", default="flat", help="terrain spec (docs/terrain.md): a board, "
+                    "a course 'flat,rocks1,...', 'real:B' or a .npz/.mat file (default flat)")
+    ap.add_argument("--terrain-dir", help="folder of the real boards (default $TRAJLIB_TERRAIN_DIR)")
+    ap.add_argument("--start", default=None, metavar="X,Y,YAW",
+                    help="start pose on the terrain (default 0.3,<terrain y centre>,0)")
+    ap.add_argument("--actuators", default=None, help="actuator table (default config/actuators.toml)")
+    ap.add_argument("--can-interface", help="python-can interface (udp_multicast, socketcan, virtual)")
+    ap.add_argument("--can-channel", help="python-can channel (multicast group, can0, ...)")
+    ap.add_argument("--can-port", type=int, help="udp_multicast port")
+    ap.add_argument("--can-timeout-ms", type=float, help="firmware CAN time-out (default from the table)")
+    ap.add_argument("--mavlink-out", default=None, metavar="HOST:PORT",
+                    help="where ATT_POS_MOCAP goes (default 127.0.0.1:14551)")
+    ap.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --mavlink-out")
+    ap.add_argument("--mocap-rate", type=float, metavar="HZ")
+    ap.add_argument("--mocap-latency", type=float, metavar="S")
+    ap.add_argument("--mocap-noise-pos", type=float, metavar="M")
+    ap.add_argument("--mocap-noise-rot", type=float, metavar="RAD")
+    ap.add_argument("--mocap-dropout", type=float, metavar="P")
+    ap.add_argument("--mavlink-system-id", type=int)
+    ap.add_argument("--can-drop", type=float, metavar="P", help="probability a CAN frame is lost")
+    ap.add_argument("--dead-actuator", action="append", default=[], metavar="NAME_OR_INDEX",
+                    help="an actuator that neither hears nor replies (repeatable)")
+    ap.add_argument("--speed", type=float, help="1.0 real time (default), 0 as fast as possible")
+    ap.add_argument("--duration", type=float, metavar="S", help="stop after this much sim time")
+    ap.add_argument("--sim-state-rate", type=float, metavar="HZ", help="SIM_STATE rate (200)")
+    ap.add_argument("--no-hold", action="store_true", help="do not hold the robot until the first command")
+    ap.add_argument("--seed", type=int, help="seed of noise and faults")
+    ap.add_argument("--config", default=None, help="simulator configuration (config/sim_bridge.toml)")
+    ap.add_argument("--snapshot", metavar="PNG", help="render the start pose to this PNG and carry on")
+    return ap.parse_args(argv)
+
+
+def parse_hostport(text: str, allow_remote: bool):
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise TrajlibError(f"--mavlink-out {text!r}: expected HOST:PORT")
+    host = host or "127.0.0.1"
+    try:
+        addr = socket.gethostbyname(host)
+    except OSError as e:
+        raise TrajlibError(f"--mavlink-out {text!r}: cannot resolve {host}: {e}") from None
+    if not ipaddress.ip_address(addr).is_loopback and not allow_remote:
+        raise TrajlibError(f"--mavlink-out {text!r} is not a loopback address; traffic stays on this "
+                           "machine unless --allow-remote is given")
+    return addr, int(port)
+
+
+def build(args):
+    """Everything that can fail on bad input, before any socket is opened."""
+    from common.config import load_actuators
+    from common.terrain import load_terrain
+
+    from .config import DEFAULT_SIM_CONFIG, actuator_index, load_sim_config
+    from .core import SimCore
+
+    cfg = load_sim_config(args.config or DEFAULT_SIM_CONFIG)
+    cfg = cfg.replace("mocap", rate_hz=args.mocap_rate, latency_s=args.mocap_latency,
+                      noise_pos=args.mocap_noise_pos, noise_rot=args.mocap_noise_rot,
+                      dropout=args.mocap_dropout, system_id=args.mavlink_system_id)
+    dead = tuple(cfg.faults.dead_actuators) + tuple(actuator_index(a) for a in args.dead_actuator)
+    cfg = cfg.replace("faults", can_drop=args.can_drop, dead_actuators=dead)
+    cfg = cfg.replace("pacing", speed=args.speed, seed=args.seed)
+    cfg = cfg.replace("sim_state", rate_hz=args.sim_state_rate)
+    cfg = cfg.replace("actuators", timeout_ms=args.can_timeout_ms)
+    if args.no_hold:
+        cfg = cfg.replace("start", hold=False)
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise TrajlibError(f"--duration must be positive, got {args.duration}")
+    host, port = parse_hostport(args.mavlink_out or f"{cfg.mocap.host}:{cfg.mocap.port}",
+                                args.allow_remote)
+    table = load_actuators(args.actuators) if args.actuators else load_actuators()
+    table = table.with_bus(args.can_interface, args.can_channel, args.can_port)
+    terrain = load_terrain(args.terrain, args.terrain_dir)
+    start = (0.3, None, 0.0)
+    if args.start:
+        try:
+            parts = [float(v) for v in args.start.split(",")]
+            if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
+                raise ValueError
+        except ValueError:
+            raise TrajlibError(f"--start {args.start!r}: expected X,Y,YAW (metres, radians)") from None
+        start = tuple(parts)
+    core = SimCore(terrain, table, cfg, start)
+    return core, (host, port)
+
+
+class Shell:
+    def __init__(self, core, mavlink_addr, duration=None):
+        from common.bus import Bus, now_utime
+
+        from .mocap import MavlinkEncoder
+        self.core = core
+        self.cfg = core.cfg
+        self.duration = duration
+        self.stop = threading.Event()
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.lcm = Bus()
+        self.now_utime = now_utime
+        core.stamp = lambda t: now_utime()
+        self.mav_addr = mavlink_addr
+        self.mav = MavlinkEncoder(self.cfg.mocap.system_id, self.cfg.mocap.component_id)
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.buses = {}
+        for name, bc in core.actuators.table.buses.items():
+            self.buses[name] = bc.open()
+        self.threads = [threading.Thread(target=self._receive, args=(name, bus), daemon=True,
+                                         name=f"can:{name}") for name, bus in self.buses.items()]
+        self.sent_mocap = self.sent_states = 0
+        self.send_errors = 0
+
+    # -- I/O ----------------------------------------------------------------------
+
+    def _receive(self, name, bus):
+        while not self.stop.is_set():
+            try:
+                msg = bus.recv(timeout=0.1)
+            except Exception as e:  # a bus that went away: report, keep the sim running
+                if not self.stop.is_set():
+                    log.error("CAN bus %s: receive failed: %s", name, e)
+                    time.sleep(0.5)
+                continue
+            if msg is not None:
+                self.inbox.put((name, msg))
+
+    def _process(self, name, msg):
+        import can
+        reply = self.core.handle_can(msg.arbitration_id, bytes(msg.data), name,
+                                     is_extended=msg.is_extended_id, is_remote=msg.is_remote_frame,
+                                     is_error=msg.is_error_frame)
+        if reply is not None:
+            try:
+                self.buses[name].send(can.Message(arbitration_id=0, data=reply, is_extended_id=False))
+            except Exception as e:
+                self.send_errors += 1
+                log.warning("CAN bus %s: reply not sent: %s", name, e)
+
+    def _drain(self, limit: int = 2000):
+        # Bounded, so that a flood of frames cannot keep the loop from seeing a stop request.
+        inbox = self.inbox
+        n = 0
+        while n < limit and not inbox.empty() and not self.stop.is_set():
+            self._process(*inbox.get_nowait())
+            n += 1
+
+    def _publish(self):
+        core = self.core
+        for pkt in core.pop_mocap():
+            try:
+                self.udp.sendto(self.mav.encode(pkt), self.mav_addr)
+                self.sent_mocap += 1
+            except OSError as e:
+                self.send_errors += 1
+                log.warning("MAVLink send failed: %s", e)
+        for s in core.pop_states():
+            self.lcm.publish("SIM_STATE", s.to_lcm())
+            self.sent_states += 1
+
+    # -- loop ---------------------------------------------------------------------
+
+    def run(self) -> int:
+        core, cfg = self.core, self.cfg.pacing
+        for t in self.threads:
+            t.start()
+        speed = cfg.speed
+        dt = core.dt
+        log.info("sim running: terrain %s, start %s, dt %.4f s, speed %s, CAN %s, MAVLink -> %s:%d, LCM %s",
+                 core.terrain.name or "?", core.start_pose.body.pos.round(3).tolist(), dt,
+                 speed or "max", ", ".join(f"{b.interface}:{b.channel}:{b.port}"
+                                           for b in core.actuators.table.buses.values()),
+                 *self.mav_addr, self.lcm.url)
+        wall0 = time.monotonic()
+        sim0 = core.time
+        rep_wall, rep_sim = wall0, sim0
+        slips = 0
+        self._publish()
+        while not self.stop.is_set():
+            if self.duration is not None and core.time - sim0 >= self.duration - 1e-9:
+                break
+            if speed > 0:
+                target = wall0 + (core.time + dt - sim0) / speed
+                while True:
+                    self._drain()
+                    remaining = target - time.monotonic()
+                    if remaining <= 0 or self.stop.is_set():
+                        break
+                    try:
+                        self._process(*self.inbox.get(timeout=min(remaining, 0.05)))
+                    except queue.Empty:
+                        pass
+                lag = time.monotonic() - target
+                if lag > cfg.max_lag:
+                    slips += 1
+                    wall0 += lag      # give up catching up; sim time falls behind wall time
+                    if slips == 1 or slips % 100 == 0:
+                        log.warning("sim cannot keep up with speed %g: %.0f ms behind, re-anchored "
+                                    "(%d times)", speed, lag * 1e3, slips)
+            else:
+                self._drain()
+            core.step()
+            self._publish()
+            now = time.monotonic()
+            if now - rep_wall >= cfg.report_interval:
+                rtf = (core.time - rep_sim) / (now - rep_wall)
+                level = logging.WARNING if speed > 0 and rtf < 0.9 * speed else logging.INFO
+                log.log(level, "sim t=%.1f s, real-time factor %.2f (target %s)%s", core.time, rtf,
+                        speed or "max", "" if level == logging.INFO else ": cannot keep up")
+                rep_wall, rep_sim = now, core.time
+        wall = time.monotonic() - wall0
+        c = core.actuators.counters
+        log.info("sim stopped at t=%.3f s after %.2f s wall: real-time factor %.2f; CAN frames %d "
+                 "(commands %d, replies %d, malformed %d, unknown id %d, dropped %d/%d, timeouts %d); "
+                 "mocap sent %d dropped %d; SIM_STATE %d", core.time, wall,
+                 (core.time - sim0) / max(wall, 1e-9), c["frames"], c["commands"], c["replies"],
+                 c["malformed"], c["unknown_id"], c["dropped_in"], c["dropped_out"], c["timeouts"],
+                 self.sent_mocap, core.mocap.dropped, self.sent_states)
+        return 0
+
+    def close(self):
+        self.stop.set()
+        for t in self.threads:
+            t.join(timeout=1.0)
+        for bus in self.buses.values():
+            try:
+                bus.shutdown()
+            except Exception:
+                pass
+        self.udp.close()
+
+
+def main(argv=None) -> int:
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
+                            datefmt="%H:%M:%S")
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    if args.snapshot and "MUJOCO_GL" not in os.environ:
+        os.environ["MUJOCO_GL"] = "egl"     # headless offscreen GL; must precede importing mujoco
+    try:
+        core, addr = build(args)
+    except TrajlibError as e:
+        print(f"trajlib sim: {e}", file=sys.stderr)
+        return 2
+    if args.snapshot:
+        why = core.world.snapshot(args.snapshot)
+        if why:
+            log.warning("--snapshot %s: not written: %s", args.snapshot, why)
+        else:
+            log.info("snapshot written to %s", args.snapshot)
+    try:
+        shell = Shell(core, addr, args.duration)
+    except (TrajlibError, OSError) as e:
+        print(f"trajlib sim: {e}", file=sys.stderr)
+        return 2
+
+    def on_signal(signum, _frame):
+        shell.stop.set()
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        return shell.run()
+    finally:
+        shell.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
