@@ -22,7 +22,7 @@ from common.model import MODE_PD, load_model, standing_pose
 
 from .gait import CrawlGait, GaitConfig
 from .statics import gravity_torques
-from .safety import JointCommand, SafetyConfig, post_check, pre_check
+from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action
 from .spline import CubicSpline
 
 LIMP, STAND, WALK, PLAYBACK, DAMP, ESTOP, HOLD = range(7)     # executor_status_t.MODE_*
@@ -89,8 +89,13 @@ class ExecutorCore:
         self._gait_clock = 0.0           # advances only while the gait may move
         self._last_t = None
         self._estop_latched = False
+        self._autostand_blocked = False
+        self._stale_since = None         # when the state went stale (hold, then damp)
         self._integral = np.zeros(5)     # x, y, z, roll, pitch
         self.ticks = 0
+        # Load what the first walking tick needs now, not 100 ms into a 10 ms tick.
+        from common.kinematics import pinocchio_model
+        pinocchio_model()
 
     # -------------------------------------------------------- helpers
 
@@ -129,6 +134,7 @@ class ExecutorCore:
 
     def _gait_command(self, inp: TickInput, dt: float):
         self.gait.observe_feet(feet_world(inp.q, inp.body, self.model))
+        self.gait.observe_body(inp.body)
         out = self.gait.update(self._gait_clock)
         body_cmd = self._corrected_body(out.body, inp.body, dt)
         q = self.gait.joint_targets(out, body_cmd)
@@ -147,9 +153,12 @@ class ExecutorCore:
         stance = np.ones(4, bool)
         body_target = feet_target = None
 
-        if inp.request == "reset" or (self._estop_latched and not inp.estop and inp.request == "reset"):
+        if inp.request == "reset" and not inp.estop:
+            # Clears a latched e-stop; the robot starts again from limp (and stands up again
+            # when autostand is on).
             self._estop_latched = False
-            self.mode, self.reason = LIMP, "reset"
+            if self.mode == ESTOP:
+                self.mode, self.reason = LIMP, "e-stop reset"
         if inp.estop:
             self._estop_latched = True
         verdict = pre_check(self.cfg.safety, inp.joint_age, inp.pose_age, inp.pose_valid,
@@ -163,14 +172,18 @@ class ExecutorCore:
             cmd = JointCommand.damping(self.cfg.safety.damp_kd)
             return self._finish(cmd, stance, body_target, feet_target)
 
-        if verdict.action in ("hold", "damp"):
+        if verdict.action == "stale":
+            if self._stale_since is None:
+                self._stale_since = inp.t
+            action = stale_action(self.cfg.safety, inp.t - self._stale_since)
             if self.mode in (LIMP, DAMP):
                 pass                                   # nothing to hold
-            elif verdict.action == "hold" and self._last_pd is not None:
+            elif action == "hold" and self._last_pd is not None:
                 if self.mode != HOLD:
                     self._resume = self.mode
                 self.mode = HOLD
-                cmd = self._pd(self._last_pd.q_des)
+                cmd = self._pd(self._last_pd.q_des)          # the last set-points, at rest
+                cmd.tau_ff = self._last_pd.tau_ff.copy()
             else:
                 self.mode = DAMP
             if self.mode == DAMP:
@@ -179,6 +192,7 @@ class ExecutorCore:
             return self._finish(cmd, stance, body_target, feet_target)
 
         # State is fresh from here on.
+        self._stale_since = None
         if self.mode == HOLD:
             self.mode, self._resume = self._resume or STAND, None
             self.reason = "state fresh again"
@@ -186,9 +200,12 @@ class ExecutorCore:
             self._begin_stand(inp)                     # stand up again from wherever we are
         if inp.request == "limp":
             self.mode, self.reason = LIMP, "limp requested"
+            self._autostand_blocked = True
             self._last_pd = None
             return self._finish(cmd, stance, body_target, feet_target)
-        if self.mode == LIMP and (self.cfg.autostand and self.reason != "limp requested"
+        if inp.request in ("stand", "walk"):
+            self._autostand_blocked = False
+        if self.mode == LIMP and (self.cfg.autostand and not self._autostand_blocked
                                   or inp.request in ("stand", "walk")):
             self._begin_stand(inp)
 

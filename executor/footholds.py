@@ -43,25 +43,32 @@ def foothold_costs(terrain, cand_xy, nominal_xy, knee_rel=None, foot_radius=0.01
     """Cost of each candidate (N, 2). knee_rel: knee minus foot (3,), for the shin check."""
     c = np.asarray(cand_xy, float)
     x, y = c[:, 0], c[:, 1]
-    h = terrain_height(terrain, x, y)
+    n = len(c)
     d = 0.005
-    gx = (terrain_height(terrain, x + d, y) - terrain_height(terrain, x - d, y)) / (2 * d)
-    gy = (terrain_height(terrain, x, y + d) - terrain_height(terrain, x, y - d)) / (2 * d)
-    slope = np.hypot(gx, gy)
-    near = terrain_height(terrain, x[:, None] + _NEAR[:, 0], y[:, None] + _NEAR[:, 1])
-    rough = near.max(axis=1) - near.min(axis=1)
-    edge_h = terrain_height(terrain, x[:, None] + _EDGE[:, 0], y[:, None] + _EDGE[:, 1])
+    # Every probe of every candidate in one height query (one query costs about as much as
+    # a thousand points): centre, the four gradient probes, the near and the edge rings,
+    # the points along the lower leg.
+    offs = np.concatenate([[[0.0, 0.0], [d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d]], _NEAR, _EDGE])
+    s = np.linspace(0.25, 1.0, 4)
+    if knee_rel is not None:
+        offs = np.concatenate([offs, s[:, None] * np.asarray(knee_rel, float)[:2]])
+    H = terrain_height(terrain, x[:, None] + offs[:, 0], y[:, None] + offs[:, 1]).reshape(n, len(offs))
+    h = H[:, 0]
+    slope = np.hypot(H[:, 1] - H[:, 2], H[:, 3] - H[:, 4]) / (2 * d)
+    i0, i1 = 5, 5 + len(_NEAR)
+    near = H[:, i0:i1]
+    # The simulator's foot stands on 1 cm terrain columns: a spread of heights under the
+    # sphere is a column edge it can roll or slip off.
+    rough = np.maximum(near.max(axis=1), h) - np.minimum(near.min(axis=1), h)
+    edge_h = H[:, i1:i1 + len(_EDGE)]
     edge = np.max(np.abs(edge_h - h[:, None]), axis=1)
     dist = np.hypot(x - nominal_xy[0], y - nominal_xy[1])
     cost = w.slope * slope + w.roughness * rough + w.edge * edge + w.distance * dist
     if knee_rel is not None:
         # Points along the lower leg from the foot to the knee: terrain above them (less the
         # capsule radius) is a collision.
-        s = np.linspace(0.25, 1.0, 4)
-        px = x[:, None] + s * knee_rel[0]
-        py = y[:, None] + s * knee_rel[1]
         pz = (h + foot_radius)[:, None] + s * knee_rel[2]
-        pen = terrain_height(terrain, px, py) - (pz - 0.012)
+        pen = H[:, i1 + len(_EDGE):] - (pz - 0.012)
         cost = cost + w.shin * np.clip(pen, 0.0, None).max(axis=1)
     return cost, h
 

@@ -29,7 +29,7 @@ class SafetyConfig:
 
 @dataclass
 class Verdict:
-    action: str          # "run", "hold", "damp", "estop"
+    action: str          # "run", "stale" (hold, then damp: stale_action), "estop"
     reason: str = ""
 
 
@@ -47,9 +47,13 @@ def pre_check(cfg: SafetyConfig, joint_age: float, pose_age: float, pose_valid: 
     if pose_age > cfg.stale_after or not pose_valid:
         stale.append(f"BODY_POSE {'invalid' if not pose_valid else f'{pose_age * 1e3:.0f} ms old'}")
     if stale:
-        worst = max(joint_age, pose_age if pose_valid else np.inf)
-        return Verdict("damp" if worst > cfg.damp_after else "hold", ", ".join(stale))
+        return Verdict("stale", ", ".join(stale))
     return Verdict("run")
+
+
+def stale_action(cfg: SafetyConfig, stale_for: float) -> str:
+    """Hold the last set-points while state has been stale briefly; damp after damp_after."""
+    return "damp" if stale_for > cfg.damp_after else "hold"
 
 
 @dataclass

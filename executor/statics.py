@@ -1,11 +1,18 @@
-"""Statics of the stance: how the weight splits over the feet and the joint torques that carry it."""
+"""Statics of the stance: how the weight splits over the feet and the joint torques that carry it.
+
+The leg Jacobians are the closed-form derivatives of the leg FK (scalar arithmetic, a few
+microseconds a leg): this runs every 10 ms tick and a few dozen times per step plan, where
+Pinocchio's Jacobians cost a millisecond or two a call in Python. They agree with
+Pinocchio's (tests/test_gait.py).
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from common.frames import Pose
-from common.kinematics import feet_world
 
 
 def stance_forces(com_xy, feet_xy, stance, weight: float) -> np.ndarray:
@@ -23,17 +30,45 @@ def stance_forces(com_xy, feet_xy, stance, weight: float) -> np.ndarray:
     return f
 
 
+def leg_jacobian(leg: int, q_leg, model) -> tuple[np.ndarray, np.ndarray]:
+    """Foot position (3,) and d foot / d (roll, pitch, knee) (3, 3), body frame.
+
+    FK: foot = hip + Rx(roll) (P + Ry(pitch) K + Ry(pitch + knee) F), as common.kinematics.
+    """
+    g = model.legs[leg]
+    r, p, k = float(q_leg[0]), float(q_leg[1]), float(q_leg[2])
+    P, K, F = g.pitch_offset, g.knee_offset, g.foot_offset
+    cp, sp, ck, sk = math.cos(p), math.sin(p), math.cos(p + k), math.sin(p + k)
+    a = (K[0] * cp + K[2] * sp, K[1], -K[0] * sp + K[2] * cp)          # Ry(p) K
+    b = (F[0] * ck + F[2] * sk, F[1], -F[0] * sk + F[2] * ck)          # Ry(p+k) F
+    da = (-K[0] * sp + K[2] * cp, 0.0, -K[0] * cp - K[2] * sp)         # d/dp of Ry(p) K
+    db = (-F[0] * sk + F[2] * ck, 0.0, -F[0] * ck - F[2] * sk)
+    v = (P[0] + a[0] + b[0], P[1] + a[1] + b[1], P[2] + a[2] + b[2])
+    cr, sr = math.cos(r), math.sin(r)
+    h = g.hip
+    pos = np.array([h[0] + v[0], h[1] + v[1] * cr - v[2] * sr, h[2] + v[1] * sr + v[2] * cr])
+    J = np.array([
+        [0.0, da[0] + db[0], db[0]],
+        [-v[1] * sr - v[2] * cr, -(da[2] + db[2]) * sr, -db[2] * sr],
+        [v[1] * cr - v[2] * sr, (da[2] + db[2]) * cr, db[2] * cr]])
+    return pos, J
+
+
 def gravity_torques(q, body: Pose, stance, model, com_xy=None) -> np.ndarray:
     """Joint torques that make the stance feet push the weight into the ground: tau = -J^T f."""
-    from common.kinematics import pinocchio_model
-    pm = pinocchio_model()
-    feet = feet_world(q, body, model)
-    f_z = stance_forces(body.pos[:2] if com_xy is None else com_xy, feet[:, :2], np.asarray(stance, bool), model.total_mass * 9.81)
-    J = pm.foot_jacobians(q)                    # body frame, (4, 3, 12)
+    q = np.asarray(q, float)
     R = body.R
+    feet, jac = [], []
+    for leg in range(4):
+        p, J = leg_jacobian(leg, q[3 * leg:3 * leg + 3], model)
+        feet.append(p)
+        jac.append(J)
+    feet = np.asarray(feet) @ R.T + body.pos
+    f_z = stance_forces(body.pos[:2] if com_xy is None else com_xy, feet[:, :2], np.asarray(stance, bool),
+                        model.total_mass * 9.81)
     tau = np.zeros(12)
+    down = R.T @ np.array([0.0, 0.0, 1.0])       # world up in the body frame
     for leg in range(4):
         if f_z[leg] > 0:
-            grf_body = R.T @ np.array([0.0, 0.0, f_z[leg]])
-            tau -= J[leg].T @ grf_body
+            tau[3 * leg:3 * leg + 3] = -jac[leg].T @ (f_z[leg] * down)
     return tau

@@ -10,11 +10,11 @@ import struct
 class executor_status_t(object):
     """ executor, 10 Hz or more. """
 
-    __slots__ = ["utime", "mode", "mode_name", "reason", "step", "stance", "body_pos", "pose_fresh", "joints_fresh", "ticks", "late_ticks", "period_mean_ms", "period_p99_ms", "period_err_p99_ms", "compute_p99_ms", "compute_max_ms"]
+    __slots__ = ["utime", "mode", "mode_name", "reason", "step", "stance", "body_pos", "pose_fresh", "joints_fresh", "ticks", "late_ticks", "period_mean_ms", "period_p99_ms", "period_err_p50_ms", "period_err_p99_ms", "period_err_max_ms", "compute_p50_ms", "compute_p99_ms", "compute_max_ms"]
 
-    __typenames__ = ["int64_t", "int8_t", "string", "string", "int32_t", "boolean", "double", "boolean", "boolean", "int64_t", "int64_t", "double", "double", "double", "double", "double"]
+    __typenames__ = ["int64_t", "int8_t", "string", "string", "int32_t", "boolean", "double", "boolean", "boolean", "int64_t", "int64_t", "double", "double", "double", "double", "double", "double", "double", "double"]
 
-    __dimensions__ = [None, None, None, None, None, [4], [3], None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, [4], [3], None, None, None, None, None, None, None, None, None, None, None, None]
 
     MODE_LIMP = 0
     MODE_STAND = 1
@@ -71,7 +71,17 @@ class executor_status_t(object):
 
         self.period_p99_ms = 0.0
         """ LCM Type: double """
+        self.period_err_p50_ms = 0.0
+        """ LCM Type: double """
         self.period_err_p99_ms = 0.0
+        """
+        start of a tick after its deadline (absolute schedule)
+        LCM Type: double
+        """
+
+        self.period_err_max_ms = 0.0
+        """ LCM Type: double """
+        self.compute_p50_ms = 0.0
         """ LCM Type: double """
         self.compute_p99_ms = 0.0
         """ LCM Type: double """
@@ -97,7 +107,7 @@ class executor_status_t(object):
         buf.write(struct.pack(">i", self.step))
         buf.write(struct.pack('>4b', *self.stance[:4]))
         buf.write(struct.pack('>3d', *self.body_pos[:3]))
-        buf.write(struct.pack(">bbqqddddd", self.pose_fresh, self.joints_fresh, self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p99_ms, self.compute_p99_ms, self.compute_max_ms))
+        buf.write(struct.pack(">bbqqdddddddd", self.pose_fresh, self.joints_fresh, self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p50_ms, self.period_err_p99_ms, self.period_err_max_ms, self.compute_p50_ms, self.compute_p99_ms, self.compute_max_ms))
 
     @staticmethod
     def decode(data: bytes):
@@ -122,13 +132,13 @@ class executor_status_t(object):
         self.body_pos = struct.unpack('>3d', buf.read(24))
         self.pose_fresh = bool(struct.unpack('b', buf.read(1))[0])
         self.joints_fresh = bool(struct.unpack('b', buf.read(1))[0])
-        self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p99_ms, self.compute_p99_ms, self.compute_max_ms = struct.unpack(">qqddddd", buf.read(56))
+        self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p50_ms, self.period_err_p99_ms, self.period_err_max_ms, self.compute_p50_ms, self.compute_p99_ms, self.compute_max_ms = struct.unpack(">qqdddddddd", buf.read(80))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if executor_status_t in parents: return 0
-        tmphash = (0x6f1bc1e802bbeb06) & 0xffffffffffffffff
+        tmphash = (0x72145ec4c690fec9) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

@@ -40,3 +40,9 @@ def shared_terrain():
     if not SHARED_TERRAIN.is_dir():
         pytest.skip("real LittleDog boards not present (../shared/terrain)")
     return SHARED_TERRAIN
+
+
+@pytest.fixture
+def maybe_shared_terrain():
+    """The real boards' folder, or None (tests then use the project's own boards)."""
+    return SHARED_TERRAIN if SHARED_TERRAIN.is_dir() else None

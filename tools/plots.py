@@ -42,3 +42,23 @@ def plot_heightmap(ax, hm, cmap="terrain", colorbar=True):
         ax.figure.colorbar(mappable, ax=ax, label="height [m]", shrink=0.8)
     return mappable
 
+
+
+# Leg colours of the paper's Fig. 7: red left, green right; bright front, dark back.
+LEG_COLOURS = ("red", "lime", "darkred", "darkgreen")
+
+
+def plot_walk(ax, hm, body, feet, step_feet=None, title=None):
+    """Body trace (black) and foot traces (per leg) over the height map, crosses where all
+    four feet were down at the start of a step, as in the paper's Fig. 7."""
+    plot_heightmap(ax, hm)
+    if feet is not None and len(feet):
+        for leg in range(4):
+            ax.plot(feet[:, leg, 0], feet[:, leg, 1], "-", color=LEG_COLOURS[leg], lw=0.8)
+    if step_feet is not None and len(step_feet):
+        for leg in range(4):
+            ax.plot(step_feet[:, leg, 0], step_feet[:, leg, 1], "x", color=LEG_COLOURS[leg], ms=4)
+    if body is not None and len(body):
+        ax.plot(body[:, 0], body[:, 1], "k-", lw=1.5)
+    if title:
+        ax.set_title(title)

@@ -1,0 +1,48 @@
+"""`trajlib record`: record LCM traffic with lcm-logger (the LCM project's own recorder).
+
+This replaces itself with lcm-logger (exec), so that a launcher's or a terminal's signals
+reach the recorder directly and it closes its file cleanly on SIGINT. Replay with
+`lcm-logplayer FILE` (same LCM URL), or read the file with `lcm.EventLog`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+from pathlib import Path
+
+
+def logger_executable() -> str:
+    exe = Path(sys.executable).with_name("lcm-logger")
+    return str(exe) if exe.exists() else (shutil.which("lcm-logger") or "lcm-logger")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="trajlib record", description=
+                                 "Record every LCM channel (or those matching --channels) to an "
+                                 "LCM log file with lcm-logger. Stop with Ctrl-C (SIGINT).")
+    ap.add_argument("out", help="log file to write (its folder is created)")
+    ap.add_argument("--channels", default=None, help="regular expression of channels to record")
+    ap.add_argument("--force", action="store_true", help="overwrite an existing file")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        print(f"trajlib record: {out} exists (use --force to overwrite)", file=sys.stderr)
+        return 2
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [logger_executable(), "--quiet"]
+    if args.force:
+        cmd.append("--force")
+    if args.channels:
+        cmd += ["--channel", args.channels]
+    url = os.environ.get("LCM_DEFAULT_URL")
+    if url:
+        cmd += ["--lcm-url", url]
+    cmd.append(str(out))
+    os.execv(cmd[0], cmd)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
