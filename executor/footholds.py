@@ -21,6 +21,8 @@ class FootholdWeights:
     edge: float = 3.0           # cost per metre of the largest drop within 2.5 cm
     distance: float = 0.6       # cost per metre away from the nominal point
     shin: float = 10.0          # cost per metre the terrain rises into the lower leg
+    height: float = 0.0         # cost per metre above or below the other feet (ref_z). 1.0
+                                # was tried against out-of-reach holes: it fell sooner on B
 
 
 def _ring(r, n):
@@ -39,7 +41,7 @@ def terrain_height(terrain, x, y):
 
 
 def foothold_costs(terrain, cand_xy, nominal_xy, knee_rel=None, foot_radius=0.0103,
-                   w: FootholdWeights = FootholdWeights()):
+                   w: FootholdWeights = FootholdWeights(), ref_z=None):
     """Cost of each candidate (N, 2). knee_rel: knee minus foot (3,), for the shin check."""
     c = np.asarray(cand_xy, float)
     x, y = c[:, 0], c[:, 1]
@@ -64,6 +66,8 @@ def foothold_costs(terrain, cand_xy, nominal_xy, knee_rel=None, foot_radius=0.01
     edge = np.max(np.abs(edge_h - h[:, None]), axis=1)
     dist = np.hypot(x - nominal_xy[0], y - nominal_xy[1])
     cost = w.slope * slope + w.roughness * rough + w.edge * edge + w.distance * dist
+    if ref_z is not None:
+        cost = cost + w.height * np.abs(h + foot_radius - ref_z)
     if knee_rel is not None:
         # Points along the lower leg from the foot to the knee: terrain above them (less the
         # capsule radius) is a collision.
@@ -74,8 +78,9 @@ def foothold_costs(terrain, cand_xy, nominal_xy, knee_rel=None, foot_radius=0.01
 
 
 def select_foothold(terrain, nominal_xy, knee_rel=None, foot_radius=0.0103,
-                    w: FootholdWeights = FootholdWeights()) -> np.ndarray:
-    """The best foothold (x, y, z of the foot centre) within w.radius of nominal_xy."""
+                    w: FootholdWeights = FootholdWeights(), ref_z=None) -> np.ndarray:
+    """The best foothold (x, y, z of the foot centre) within w.radius of nominal_xy;
+    ref_z: height of the foot centres of the stance (for the height cost)."""
     nominal_xy = np.asarray(nominal_xy, float)[:2]
     if terrain is None:
         return np.array([nominal_xy[0], nominal_xy[1], foot_radius])
@@ -86,6 +91,6 @@ def select_foothold(terrain, nominal_xy, knee_rel=None, foot_radius=0.0103,
     inside = terrain.contains(cand[:, 0], cand[:, 1])
     if inside.any():
         cand = cand[inside]
-    cost, h = foothold_costs(terrain, cand, nominal_xy, knee_rel, foot_radius, w)
+    cost, h = foothold_costs(terrain, cand, nominal_xy, knee_rel, foot_radius, w, ref_z)
     k = int(np.argmin(cost))
     return np.array([cand[k, 0], cand[k, 1], h[k] + foot_radius])

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.frames import Pose, quat_from_rpy, quat_to_rpy
-from common.kinematics import leg_ik
+from common.kinematics import feet_body, leg_ik
 from common.model import load_model, standing_pose
 
 from .footholds import FootholdWeights, select_foothold, terrain_height
@@ -40,19 +40,15 @@ _TRI_WEIGHTS = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 3) for b i
 
 @dataclass(frozen=True)
 class GaitConfig:
-    shift_time: float = 0.30          # shortest body shift; longer ones at shift_speed
-    shift_speed: float = 0.10         # m/s mean: faster shifts drag the stance feet
+    shift_time: float = 0.33
     swing_time: float = 0.32
-    settle_time: float = 0.08
-    settle_wait: float = 0.25         # longest extra wait for the body to reach its target
-    settle_tol: float = 0.012         # m: body this close to its target before a foot lifts
+    settle_time: float = 0.10
     max_stride: float = 0.13          # longest step a leg takes, m
     max_turn: float = 0.25            # largest yaw change per cycle, rad
     clearance: float = 0.035          # swing foot above the highest terrain on its path, m
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
-    ref_slack: float = 0.02           # reference stance at most this far from the real one, m
     com_offset: tuple = (0.0, 0.0)    # centre of mass from the body origin (x, y), body frame
     # Nominal feet at (+-stance_x, +-stance_y, -body_height) in the body frame. The knee
     # (0.61 N m peak) is the weak joint: feet inboard of the hips keep the shin near
@@ -205,10 +201,6 @@ class CrawlGait:
     def set_velocity(self, vx: float, vy: float, yaw_rate: float):
         self.velocity = np.array([vx, vy, yaw_rate], float)
 
-    def observe_body(self, body: Pose):
-        """The measured body pose: a foot lifts only once the body has got where it should."""
-        self._measured_body = body
-
     def observe_feet(self, feet_world):
         """Measured foot positions (FK of the measured joints at the measured body pose).
 
@@ -216,6 +208,11 @@ class CrawlGait:
         targets and leg targets follow where the feet really are, not where they were aimed.
         """
         self._measured = np.asarray(feet_world, float).copy()
+
+    def observe_body(self, body: Pose):
+        """The measured body pose (kept for the controller's use; the crawl itself plans from
+        the feet)."""
+        self._measured_body = body
 
     def add_footholds(self, plan):
         """Queue (leg, xyz) footholds of a footstep plan; they come before teleoperation."""
@@ -237,7 +234,6 @@ class CrawlGait:
         return leg
 
     def _teleop_target(self, leg: int) -> np.ndarray:
-        """Nominal (x, y) of the next foothold of `leg` under teleoperation (advances self.ref)."""
         cfg = self.cfg
         # From a standstill the stride grows over the first cycle: the last leg of that cycle
         # would otherwise be left a whole stride behind, out of reach.
@@ -253,13 +249,10 @@ class CrawlGait:
         c, s = np.cos(self.ref[2]), np.sin(self.ref[2])
         self.ref[:2] += cfg.step_time * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
         self.ref[2] += cfg.step_time * v[2]
-        # Held close to the real stance: when the feet fall behind (short steps on rough
-        # ground) a reference far ahead would aim the next foot past its reach and drag the
-        # body a long way in one shift.
         off = self.ref[:2] - frame.pos[:2]
         dist = np.hypot(*off)
-        if dist > cfg.ref_slack:
-            self.ref[:2] = frame.pos[:2] + off * cfg.ref_slack / dist
+        if dist > cfg.max_stride / 2:
+            self.ref[:2] = frame.pos[:2] + off * (cfg.max_stride / 2) / dist
         dyaw = (self.ref[2] - frame_yaw(frame) + np.pi) % (2 * np.pi) - np.pi
         self.ref[2] = frame_yaw(frame) + np.clip(dyaw, -0.35, 0.35)
         # In a steady crawl the leg about to swing sits 3/8 of a stride behind its nominal
@@ -272,7 +265,9 @@ class CrawlGait:
         # Nominal foot relative to the (body-centred) feet frame.
         nom = self.nominal[leg, :2] - self.nominal[:, :2].mean(axis=0)
         cy, sy = np.cos(yaw), np.sin(yaw)
-        return ahead + np.array([cy * nom[0] - sy * nom[1], sy * nom[0] + cy * nom[1]])
+        nominal_xy = ahead + np.array([cy * nom[0] - sy * nom[1], sy * nom[0] + cy * nom[1]])
+        knee_rel = self._knee_rel(leg)
+        return select_foothold(self.terrain, nominal_xy, knee_rel, self.model.foot_radius, cfg.foothold)
 
     def _knee_rel(self, leg: int) -> np.ndarray:
         """Knee minus foot at the standing pose, world axes (for the shin check)."""
@@ -320,20 +315,24 @@ class CrawlGait:
                                    else region[0] for a in (0.5, 0.0)]])
         stance = np.zeros(4, bool)
         stance[list(stance_legs)] = True
+        touchdown = feet_after.copy()                 # where the swing foot is aimed, pressing in
+        touchdown[~stance, 2] -= cfg.touchdown_depth
         best, best_cost = None, np.inf
         for p in cands:
             body = Pose(np.array([p[0] - com[0], p[1] - com[1], z]), quat)
             q = self._ik_or_none(body, self.footholds)
-            if q is None or self._ik_or_none(body, feet_after) is None:
+            if q is None or self._ik_or_none(body, touchdown) is None:
                 continue
             tau = gravity_torques(q, body, stance, self.model, com_xy=p)
             load = np.max(np.abs(tau) / self.model.effort)
             cost = load + 0.05 * np.hypot(*(p - xy)) / 0.05
             if cost < best_cost:
                 best, best_cost = body, cost
+            if best is body and load < 0.6:
+                break          # the nominal place (tried first) asks little enough: keep it
         if best is not None:
-            return best, True
-        return Pose(np.array([xy[0] - com[0], xy[1] - com[1], z]), quat), False
+            return best
+        return Pose(np.array([xy[0] - com[0], xy[1] - com[1], z]), quat)
 
     def _ik_or_none(self, body: Pose, feet):
         local = body.apply_inverse(feet)
@@ -343,75 +342,30 @@ class CrawlGait:
             return None
 
     def _plan_step(self, t: float):
-        cfg = self.cfg
         m = getattr(self, "_measured", None)
         if m is not None:
             close = np.linalg.norm(m - self.footholds, axis=1) < 0.03
             self.footholds[close] = m[close]
         if self.queue:
             leg, target = self.queue.popleft()
-            tries = [target]
         else:
             leg = self._next_leg()
-            nominal = self._teleop_target(leg)
-            tries = None
-        start = self.footholds[leg].copy()
+            target = self._teleop_target(leg)
         stance = [i for i in range(4) if i != leg]
-        knee_rel = self._knee_rel(leg) if tries is None else None
-        # Rough ground: the full step may be out of reach at lift-off, over the obstacle or
-        # at touch-down for every body position that keeps the others planted. Then take a
-        # shorter step (the reference waits for the feet) rather than swing through IK
-        # failures with the legs at full stretch.
-        best = None
-        for frac in ((1.0,) if tries is not None else (1.0, 0.75, 0.5, 0.25)):
-            if tries is not None:
-                target = tries[0]
-            else:
-                xy = start[:2] + frac * (nominal - start[:2])
-                target = select_foothold(self.terrain, xy, knee_rel, self.model.foot_radius, cfg.foothold)
-            after = self.footholds.copy()
-            after[leg] = target
-            body_to, ok = self._body_target(stance, after)
-            st = dict(leg=leg, start=start, target=target, z_clear=self._clearance(start, target),
-                      body_to=body_to, stance=stance)
-            bad = (not ok) + self._swing_unreachable(st)
-            if best is None or bad < best[0]:
-                best = (bad, st)
-            if bad == 0:
-                break
-        st = best[1]
-        d = np.hypot(*(st["body_to"].pos[:2] - self.body.pos[:2]))
-        st.update(t0=t, body_from=self.body, t_shift=max(cfg.shift_time, d / cfg.shift_speed), t_swing0=None)
-        self._step = st
-
-    def _clearance(self, start, target) -> float:
-        """Height of the swing's top: above the highest terrain that the foot sphere passes
-        over (the straight path widened by 2 cm either side and a sphere beyond both
-        ends), plus clearance."""
-        r = self.model.foot_radius
+        after = self.footholds.copy()
+        after[leg] = target
+        body_to = self._body_target(stance, after)
+        start = self.footholds[leg].copy()
+        # Highest terrain under the straight path (and 1.5 cm either side), plus clearance.
+        s = np.linspace(0.0, 1.0, 25)
+        path = start[:2] + s[:, None] * (target[:2] - start[:2])
         d = target[:2] - start[:2]
-        L = max(np.hypot(*d), 1e-9)
-        u = d / L
-        n = np.array([-u[1], u[0]])
-        s = np.linspace(-r, L + r, 20)
-        k = np.array([-0.02, -0.01, 0.0, 0.01, 0.02])
-        px = start[0] + s[:, None] * u[0] + k * n[0]
-        py = start[1] + s[:, None] * u[1] + k * n[1]
-        top = float(terrain_height(self.terrain, px, py).max())
-        return max(top + r, start[2], target[2]) + self.cfg.clearance
-
-    def _swing_unreachable(self, st) -> int:
-        """How many of the swing's key points the leg cannot reach from the target body."""
-        body, leg = st["body_to"], st["leg"]
-        pts = np.array([self._swing_point(st, s) for s in (0.0, 0.3, 0.5, 0.7, 1.0)])
-        local = body.apply_inverse(pts)
-        bad = 0
-        for p in local:
-            try:
-                leg_ik(leg, p, self.model)
-            except Exception:
-                bad += 1
-        return bad
+        n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9) * 0.015
+        tops = [terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
+                for k in (-1, 0, 1)]
+        z_clear = max(max(tops) + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
+        self._step = dict(leg=leg, t0=t, start=start, target=target, z_clear=z_clear,
+                          body_from=self.body, body_to=body_to, stance=stance)
 
     # -------------------------------------------------------- output
 
@@ -429,13 +383,6 @@ class CrawlGait:
             z = st["z_clear"] + (down - st["z_clear"]) * min_jerk((s - 0.75) / 0.25)
         return np.array([xy[0], xy[1], z])
 
-    def _settled(self, st) -> bool:
-        """The body has reached its target closely enough for a foot to lift."""
-        mb = getattr(self, "_measured_body", None)
-        if mb is None:
-            return True
-        return np.hypot(*(mb.pos[:2] - st["body_to"].pos[:2])) < self.cfg.settle_tol
-
     def update(self, t: float) -> GaitOutput:
         cfg = self.cfg
         if self._step is None and self.wants_to_move():
@@ -449,24 +396,19 @@ class CrawlGait:
             return GaitOutput(feet, self.body, stance, self.steps_done, "idle", -1)
         tau = t - st["t0"]
         leg = st["leg"]
-        if st["t_swing0"] is None and tau >= st["t_shift"] and (
-                self._settled(st) or tau >= st["t_shift"] + cfg.settle_wait):
-            st["t_swing0"] = t
-        if st["t_swing0"] is None:
-            # Shift, then hold there until the centre of mass has settled over the triangle:
-            # lifting a foot while the body still lags leaves it outside the support.
-            self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(min(1.0, tau / st["t_shift"]))))
+        if tau < cfg.shift_time:
+            self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(tau / cfg.shift_time)))
             phase = "shift"
-        elif t - st["t_swing0"] < cfg.swing_time:
+        elif tau < cfg.shift_time + cfg.swing_time:
             self.body = st["body_to"]
-            feet[leg] = self._swing_point(st, (t - st["t_swing0"]) / cfg.swing_time)
+            feet[leg] = self._swing_point(st, (tau - cfg.shift_time) / cfg.swing_time)
             stance[leg] = False
             phase = "swing"
         else:
             self.body = st["body_to"]
             feet[leg] = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
             phase = "settle"
-            if t - st["t_swing0"] >= cfg.swing_time + cfg.settle_time:
+            if tau >= cfg.step_time:
                 self.footholds[leg] = st["target"]
                 self.steps_done += 1
                 self._moving_steps += 1

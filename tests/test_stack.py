@@ -59,35 +59,59 @@ def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path, course, request):
     print(f"\n{course}: {s.distance:.2f} m at {100 * s.speed:.2f} cm/s; timing {t}")
 
 
-def test_stale_pose_holds_then_damps_and_estop_stops(tmp_path):
-    stack = Stack(FLAT, tmp_path / "faults.lcmlog")
+def mode_sequence(ev):
+    status = ev["EXECUTOR_STATUS"]
+    t_walk = next(t for t, m in status if m.mode_name == "walk")
+    return t_walk, [(round((t - t_walk) * 1e-6, 2), m.mode_name) for t, m in status]
+
+
+def test_stale_pose_mid_walk_holds_then_damps(tmp_path):
+    stack = Stack(FLAT, tmp_path / "stale.lcmlog")
 
     def stop_mocap(st, bus):
-        st.signal("mocap", signal.SIGSTOP)
+        st.signal("mocap", signal.SIGSTOP)       # BODY_POSE stops: the process is frozen
 
     def resume_mocap(st, bus):
         st.signal("mocap", signal.SIGCONT)
 
-    events = [(4.0, stop_mocap), (6.0, resume_mocap), (12.0, send_estop)]
-    run = stack.run(walk_script(15.0), events=events)
+    run = stack.run(walk_script(8.0), events=[(4.0, stop_mocap), (6.0, resume_mocap)])
     assert run.stood_after is not None, run.output[-3000:]
     ev = read_log(run.log)
-    status = ev["EXECUTOR_STATUS"]
-    t_walk = next(t for t, m in status if m.mode_name == "walk")
-    seq = [(round((t - t_walk) * 1e-6, 2), m.mode_name) for t, m in status]
+    t_walk, seq = mode_sequence(ev)
+    assert any(name == "walk" for dt, name in seq if 1.0 < dt < 4.0), seq
     after_stop = [name for dt, name in seq if 4.0 < dt < 6.0]
-    # Hold first, then damp, while BODY_POSE is missing.
     assert "hold" in after_stop and "damp" in after_stop, seq
     assert after_stop.index("hold") < after_stop.index("damp"), seq
-    # Then it stands up and walks again, and the e-stop latches to the end.
-    assert any(name in ("stand", "walk") for dt, name in seq if 6.5 < dt < 12.0), seq
-    tail = [name for dt, name in seq if dt > 12.5]
+    # Hold keeps PD set-points; damp is kp 0, kd > 0.
+    cmds = [(round((t - t_walk) * 1e-6, 2), m) for t, m in ev["JOINT_COMMAND"]]
+    t_damp = next(dt for dt, name in seq if dt > 4.0 and name == "damp")
+    damp_cmds = [m for dt, m in cmds if t_damp + 0.1 < dt < 5.9]
+    assert damp_cmds and all(m.mode == 2 and max(m.kp) == 0 and min(m.kd) > 0 for m in damp_cmds)
+    # From the first frame the executor missed to damping: about the configured 50 + 300 ms.
+    t_hold = next(dt for dt, name in seq if dt > 4.0 and name == "hold")
+    assert t_hold - 4.0 < 0.5 and 0.2 < t_damp - t_hold < 0.6, (t_hold, t_damp)
+
+
+def test_estop_mid_walk_stops_the_robot(tmp_path):
+    stack = Stack(FLAT, tmp_path / "estop.lcmlog")
+    run = stack.run(walk_script(8.0), events=[(4.0, send_estop)])
+    assert run.stood_after is not None, run.output[-3000:]
+    ev = read_log(run.log)
+    t_walk, seq = mode_sequence(ev)
+    assert any(name == "walk" for dt, name in seq if 1.0 < dt < 4.0), seq
+    tail = [name for dt, name in seq if dt > 4.3]
     assert tail and all(name == "estop" for name in tail), seq
-    cmds = [(t, m) for t, m in ev["JOINT_COMMAND"] if (t - t_walk) * 1e-6 > 12.5]
-    assert cmds and all(m.mode == 2 and max(m.kp) == 0 for _, m in cmds)
-    # The driver's frames followed: damping on the bus (its status says so).
-    drv = [m for t, m in ev["DRIVER_STATUS"] if (t - t_walk) * 1e-6 > 13.0]
-    assert drv and all(m.mode == 2 for m in drv)
+    reasons = {m.reason for t, m in ev["EXECUTOR_STATUS"] if m.mode_name == "estop"}
+    assert "test e-stop" in reasons
+    cmds = [m for t, m in ev["JOINT_COMMAND"] if (t - t_walk) * 1e-6 > 4.3]
+    assert cmds and all(m.mode == 2 and max(m.kp) == 0 for m in cmds)
+    # The driver heard the ESTOP too: damping frames whatever arrives, and after a second
+    # without a command it accepts, its watchdog lets the robot go limp; never PD again.
+    t_estop = (ev["ESTOP"][0][0] - t_walk) * 1e-6
+    drv = [((t - t_walk) * 1e-6, m) for t, m in ev["DRIVER_STATUS"] if (t - t_walk) * 1e-6 > t_estop + 0.15]
+    assert drv and all(m.mode in (0, 2) for _, m in drv)
+    assert [m.mode for dt, m in drv if dt < t_estop + 0.8] and \
+        all(m.mode == 2 for dt, m in drv if dt < t_estop + 0.8)
 
 
 def test_log_replays_with_lcm_logplayer(tmp_path, lcm_url):

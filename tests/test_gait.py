@@ -1,0 +1,63 @@
+"""Kinematic checks of the crawl (no simulator): stability margin, reach on flat ground,
+reference drift, the closed-form statics against Pinocchio."""
+
+import numpy as np
+
+from common.frames import Pose, quat_from_rpy
+from common.kinematics import feet_world, leg_ik, pinocchio_model
+from common.model import load_model, standing_pose
+from common.terrain import flat_board
+from executor.gait import CrawlGait, feet_frame, stability_margin
+from executor.statics import gravity_torques, leg_jacobian
+
+
+def _walk(seconds=20.0, vx=0.06):
+    m = load_model()
+    terrain = flat_board()
+    g = CrawlGait(terrain=terrain, model=m)
+    body = Pose.from_xyz_yaw(0.1, 0.305, 0.145, 0.0)
+    feet = feet_world(standing_pose(), body, m)
+    feet[:, 2] = m.foot_radius
+    g.start(feet, body, 0.0)
+    g.set_velocity(vx, 0.0, 0.0)
+    outs, t = [], 0.0
+    while t < seconds:
+        outs.append(g.update(t))
+        t += 0.01
+    return g, m, outs
+
+
+def test_margin_and_reach_on_flat():
+    g, m, outs = _walk()
+    worst = np.inf
+    for out in outs:
+        local = out.body.apply_inverse(out.feet)
+        for i in range(4):
+            leg_ik(i, local[i], m)                   # raises when out of reach
+        if out.phase == "swing":
+            worst = min(worst, stability_margin(out.body.pos[:2], out.feet[out.stance, :2]))
+    assert g.steps_done >= 16
+    assert worst >= g.cfg.margin - 1e-6
+
+
+def test_reference_stays_with_the_stance_and_moves():
+    g, m, outs = _walk()
+    f = feet_frame(g.footholds)
+    assert np.hypot(*(g.ref[:2] - f.pos[:2])) <= g.cfg.max_stride / 2 + 1e-9
+    assert f.pos[0] - 0.1 > 0.4 * 0.06 * 17.0          # walked forward
+    assert abs(f.pos[1] - 0.305) < 0.02                # and straight
+
+
+def test_statics_match_pinocchio():
+    m = load_model()
+    rng = np.random.default_rng(0)
+    pm = pinocchio_model()
+    for _ in range(5):
+        q = standing_pose() + 0.2 * rng.standard_normal(12)
+        J = pm.foot_jacobians(q)
+        for leg in range(4):
+            _, Jl = leg_jacobian(leg, q[3 * leg:3 * leg + 3], m)
+            assert np.allclose(Jl, J[leg][:, 3 * leg:3 * leg + 3], atol=1e-9)
+        body = Pose(np.array([0.3, 0.2, 0.14]), quat_from_rpy(0.1, -0.1, 0.3))
+        tau = gravity_torques(q, body, [True, True, False, True], m)
+        assert np.all(np.isfinite(tau)) and abs(tau[6:9]).max() == 0.0
