@@ -68,6 +68,8 @@ def main(argv=None) -> int:
     ap.add_argument("--stack", action="store_true", help="also run the real process stack in real time")
     ap.add_argument("--stack-seconds", type=float, default=30.0)
     args = ap.parse_args(argv)
+    import logging
+    logging.getLogger("sim_bridge").setLevel(logging.WARNING)
     print(f"load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print("\nin-process (simulated time): executor core + simulator core + driver core + mocap estimator")
     hdr = f"{'course':<26}{'dist m':>8}{'cm/s':>7}{'fell':>6}{'steps':>7}{'tilt':>7}{'tick p50 ms':>13}{'p99':>7}{'max':>7}{'RTF':>6}"

@@ -149,7 +149,9 @@ class Harness:
             body_trace.append((t, *s.pos))
             foot_trace.append(s.foot_pos.copy())
             if out.mode == ESTOP or abs(roll) > 0.5 or abs(pitch) > 0.5 or h < 0.06:
-                fell, reason = True, out.reason or f"roll {roll:.2f} pitch {pitch:.2f} height {h:.3f}"
+                fell = True
+                reason = (f"roll {roll:.2f}, pitch {pitch:.2f} rad, body {h:.3f} m over the terrain "
+                          f"at x = {s.pos[0]:.2f} m (executor: {out.reason})")
                 break
             if xmax - s.pos[0] < stop_margin:
                 reason = "reached the end of the terrain"
