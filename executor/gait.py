@@ -49,6 +49,10 @@ class GaitConfig:
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
+    max_shift: float = 0.06           # body moves at most about this far in one shift, m
+    abort_margin: float = 0.005       # swing aborted (foot put down) when the measured centre
+    abort_tilt: float = 0.12          # of mass gets this close to the edge, or the body tilts
+                                      # this far (rad) from its target
     com_offset: tuple = (0.0, 0.0)    # centre of mass from the body origin (x, y), body frame
     # Nominal feet at (+-stance_x, +-stance_y, -body_height) in the body frame. The knee
     # (0.61 N m peak) is the weak joint: feet inboard of the hips keep the shin near
@@ -185,6 +189,7 @@ class CrawlGait:
         self._step = None                # the step under way (dict), or None when idle
         self._seq_pos = 0
         self.ik_failures = 0
+        self.aborts = 0                  # swings cut short because the body was tipping
 
     # -------------------------------------------------------- inputs
 
@@ -208,6 +213,17 @@ class CrawlGait:
         targets and leg targets follow where the feet really are, not where they were aimed.
         """
         self._measured = np.asarray(feet_world, float).copy()
+
+    def _tipping(self, st) -> bool:
+        """The measured centre of mass is within `abort_margin` of the support triangle's edge
+        (or outside it), or the body has rolled or pitched away from its target."""
+        mb = getattr(self, "_measured_body", None)
+        if mb is None:
+            return False
+        com = mb.pos[:2] + mb.R[:2, :2] @ np.asarray(self.cfg.com_offset)
+        margin = stability_margin(com, self.footholds[st["stance"], :2])
+        tilt = np.abs(quat_to_rpy(mb.quat)[:2] - quat_to_rpy(st["body_to"].quat)[:2]).max()
+        return margin < self.cfg.abort_margin or tilt > self.cfg.abort_tilt
 
     def observe_body(self, body: Pose):
         """The measured body pose (kept for the controller's use; the crawl itself plans from
@@ -325,7 +341,9 @@ class CrawlGait:
                 continue
             tau = gravity_torques(q, body, stance, self.model, com_xy=p)
             load = np.max(np.abs(tau) / self.model.effort)
-            cost = load + 0.05 * np.hypot(*(p - xy)) / 0.05
+            # Long shifts drag the stance feet and launch the body: they cost too.
+            cost = load + 0.05 * np.hypot(*(p - xy)) / 0.05 + \
+                max(0.0, np.hypot(*(p - self.body.pos[:2])) - cfg.max_shift) / 0.01
             if cost < best_cost:
                 best, best_cost = body, cost
             if best is body and load < 0.6:
@@ -396,25 +414,41 @@ class CrawlGait:
             return GaitOutput(feet, self.body, stance, self.steps_done, "idle", -1)
         tau = t - st["t0"]
         leg = st["leg"]
+        self.body = st["body_to"]
+        phase = "settle"
+        done = False
         if tau < cfg.shift_time:
             self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(tau / cfg.shift_time)))
             phase = "shift"
+        elif "t_abort" in st:
+            # Aborted swing: lower the foot straight down over 0.1 s, then settle as usual.
+            a = float(min_jerk((tau - st["t_abort"]) / 0.1))
+            down = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
+            feet[leg] = st["abort_from"] + a * (down - st["abort_from"])
+            stance[leg] = a >= 1.0
+            done = tau - st["t_abort"] >= 0.1 + cfg.settle_time
         elif tau < cfg.shift_time + cfg.swing_time:
-            self.body = st["body_to"]
-            feet[leg] = self._swing_point(st, (tau - cfg.shift_time) / cfg.swing_time)
+            p = self._swing_point(st, (tau - cfg.shift_time) / cfg.swing_time)
+            if self._tipping(st):
+                # The centre of mass is leaving the support triangle: put the foot down where
+                # it is, straight below, and carry on from four feet (the next step re-plans).
+                z = float(terrain_height(self.terrain, p[0], p[1])) + self.model.foot_radius
+                st.update(target=np.array([p[0], p[1], max(z, st["start"][2] - 0.05)]), t_abort=tau,
+                          abort_from=p)
+                self.aborts += 1
+            feet[leg] = p
             stance[leg] = False
             phase = "swing"
         else:
-            self.body = st["body_to"]
             feet[leg] = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
-            phase = "settle"
-            if tau >= cfg.step_time:
-                self.footholds[leg] = st["target"]
-                self.steps_done += 1
-                self._moving_steps += 1
-                self._seq_pos += 1
-                self._step = None
-                feet = self.footholds.copy()
+            done = tau >= cfg.step_time
+        if done:
+            self.footholds[leg] = st["target"]
+            self.steps_done += 1
+            self._moving_steps += 1
+            self._seq_pos += 1
+            self._step = None
+            feet = self.footholds.copy()
         return GaitOutput(feet, self.body, stance, self.steps_done, phase, leg if phase == "swing" else -1)
 
     # -------------------------------------------------------- joints
