@@ -23,7 +23,6 @@ from tools.teleop import parse_script
 pytestmark = pytest.mark.slow
 
 FLAT = "flat,flat,flat,flat"
-ROUGH_PROJECT = "flat,logs1,steps1,rocks1"
 
 
 def walk_script(seconds, vx=0.06):
@@ -34,20 +33,15 @@ def modes_in(events):
     return [m.mode_name for _, m in events.get("EXECUTOR_STATUS", [])]
 
 
-@pytest.mark.parametrize("course", [FLAT, "rough"])
-def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path, course, request):
-    terrain_dir = None
-    if course == "rough":
-        shared = request.getfixturevalue("maybe_shared_terrain")
-        course = "flat,real:B,real:C" if shared else ROUGH_PROJECT
-        terrain_dir = str(shared) if shared else None
-    stack = Stack(course, tmp_path / "run.lcmlog", terrain_dir=terrain_dir)
+def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path):
+    # Flat course here; rough boards are in tests/test_walk.py (in-process, repeatable).
+    course = FLAT
+    stack = Stack(course, tmp_path / "run.lcmlog")
     run = stack.run(walk_script(40.0))
     assert run.stood_after is not None, run.output[-3000:]
     assert run.exit_code == 0, run.output[-3000:]
     ev = read_log(run.log)
-    hm = load_terrain(course, terrain_dir)
-    s = summarise(ev, hm)
+    s = summarise(ev, load_terrain(course))
     assert not s.fell, (s.max_tilt, s.min_height, run.output[-2000:])
     assert s.max_tilt < 0.5 and s.min_height > 0.06
     assert s.distance >= 1.2, (s.distance, s.speed, s.modes)
