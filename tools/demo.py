@@ -29,6 +29,8 @@ from common.terrain import load_terrain
 
 log = logging.getLogger("demo")
 DEFAULT_COURSE = "flat,rocks1,logs1,steps1"
+# The walk runs on flat boards: the crawl does not yet cross rock boards reliably (issue 6).
+DEFAULT_WALK_COURSE = "flat,flat,flat,flat"
 TELEOP_SCRIPT = Path(__file__).resolve().parents[1] / "config" / "teleop" / "forward.txt"
 
 
@@ -174,6 +176,8 @@ def main(argv=None) -> int:
                                  "the simulator (log, figure, summary) and a library transfer.")
     ap.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     ap.add_argument("--course", default=DEFAULT_COURSE, help=f"terrain course spec (default {DEFAULT_COURSE})")
+    ap.add_argument("--walk-course", default=DEFAULT_WALK_COURSE,
+                    help=f"terrain of the simulator walk (default {DEFAULT_WALK_COURSE})")
     ap.add_argument("--script", default=str(TELEOP_SCRIPT), help="teleop script for the walk")
     ap.add_argument("--no-walk", action="store_true", help="skip the simulator walk")
     args = ap.parse_args(argv)
@@ -192,7 +196,8 @@ def main(argv=None) -> int:
         ]
         print("\n".join(summary), flush=True)
         if not args.no_walk:
-            lines = walk_on_simulator(args.course, course, out, Path(args.script))
+            walk_course = course if args.walk_course == args.course else load_terrain(args.walk_course)
+            lines = walk_on_simulator(args.walk_course, walk_course, out, Path(args.script))
             print("\n".join(lines), flush=True)
             summary += lines
         lines = transfer_demo(course, out)
