@@ -92,6 +92,19 @@ _BUS_KEYS = {"interface", "channel", "port", "bitrate"}
 _TOP_KEYS = {"firmware", "defaults", "bus", "joint"}
 
 
+def read_toml(path, what: str) -> dict:
+    """A TOML file as a dict; a ConfigError naming the file and `what` it should have been."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: {what} not found") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: {what} is not UTF-8 text: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
 def _check_keys(where: str, table: dict, allowed: set, src: str):
     unknown = set(table) - allowed
     if unknown:
@@ -108,12 +121,7 @@ def _range(src, where, value):
 def load_actuators(path: str | Path = DEFAULT_ACTUATORS) -> ActuatorTable:
     path = Path(path)
     src = str(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{src}: actuator table not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{src}: not valid TOML: {e}") from None
+    raw = read_toml(path, "actuator table")
     _check_keys("the top level", raw, _TOP_KEYS, src)
     fw = raw.get("firmware", {})
     _check_keys("[firmware]", fw, {"timeout_ms"}, src)

@@ -14,13 +14,12 @@ Unknown tables and keys are errors, as elsewhere in trajlib.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from common.config import CONFIG_DIR
+from common.config import CONFIG_DIR, read_toml
 from common.errors import ConfigError
 from common.frames import Pose, quat_from_rpy, quat_normalize
 
@@ -71,12 +70,7 @@ def pose_from_table(t: dict, where: str) -> Pose:
 
 def load_config(path: str | Path | None = None) -> MocapConfig:
     path = Path(path or DEFAULT_CONFIG)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: mocap configuration not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    raw = read_toml(path, "mocap configuration")
     unknown = set(raw) - _TABLES
     if unknown:
         raise ConfigError(f"{path}: unknown table(s) {sorted(unknown)}; allowed: {sorted(_TABLES)}")

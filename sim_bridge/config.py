@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from common.config import CONFIG_DIR
+from common.config import CONFIG_DIR, read_toml
 from common.errors import ConfigError
 from common.frames import MocapFrame, Pose
 from common.model import JOINT_NAMES
@@ -231,12 +230,7 @@ def load_sim_config(path: str | Path | None = DEFAULT_SIM_CONFIG) -> SimConfig:
         return cfg
     path = Path(path)
     src = str(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{src}: simulator configuration not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{src}: not valid TOML: {e}") from None
+    raw = read_toml(path, "simulator configuration")
     unknown = set(raw) - set(_SECTION_TYPES)
     if unknown:
         raise ConfigError(f"{src}: unknown section(s) {sorted(unknown)}; allowed: {sorted(_SECTION_TYPES)}")
