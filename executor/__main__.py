@@ -23,6 +23,7 @@ from common.bus import Bus, Latest, now_utime
 from common.errors import TrajlibError
 from common.frames import Pose, quat_normalize
 from common.rate import RateLoop
+from common.logs import setup_logging
 from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_t,
                       joint_command_t, joint_state_t, teleop_t)
 
@@ -190,9 +191,7 @@ class Shell:
 
 
 def main(argv=None) -> int:
-    if not logging.getLogger().handlers:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
-                            datefmt="%H:%M:%S")
+    setup_logging()
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         shell = Shell(args)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.frames import Pose, quat_from_rpy, quat_to_rpy
-from common.kinematics import feet_body, leg_ik
+from common.kinematics import leg_ik
 from common.model import load_model, standing_pose
 
 from .footholds import FootholdWeights, select_foothold, terrain_height

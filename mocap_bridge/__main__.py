@@ -23,6 +23,7 @@ import numpy as np
 
 from common.bus import Bus, now_utime
 from common.errors import TrajlibError
+from common.logs import setup_logging
 from lcmtypes import body_pose_t, mocap_status_t
 
 from .config import DEFAULT_CONFIG, MocapConfig, load_config
@@ -284,9 +285,7 @@ def calibrate_main(argv) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if not logging.getLogger().handlers:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
-                            datefmt="%H:%M:%S")
+    setup_logging()
     try:
         if argv and argv[0] == "calibrate":
             return calibrate_main(argv[1:])

@@ -26,6 +26,7 @@ import can
 from common.bus import Bus, now_utime
 from common.config import DEFAULT_ACTUATORS, load_actuators
 from common.errors import TrajlibError
+from common.logs import setup_logging
 from lcmtypes import estop_t, joint_command_t
 
 from .driver import Driver, DriverConfig, describe_faults
@@ -326,9 +327,7 @@ class DriverProcess:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if not logging.getLogger().handlers:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
-                            datefmt="%H:%M:%S")
+    setup_logging()
     set_realtime(args.rt_priority)
     try:
         proc = DriverProcess(args)

@@ -25,7 +25,6 @@ def random_pose(rng):
 def test_total_mass_matches_facts():
     assert MODEL.total_mass == pytest.approx(FACTS_URDF_MASS, abs=1e-9)
     assert pinocchio_model().total_mass() == pytest.approx(FACTS_URDF_MASS, abs=1e-9)
-    import mujoco
     from common.mujoco_model import robot_spec
     m = robot_spec().compile()
     assert float(np.sum(m.body_mass)) == pytest.approx(FACTS_URDF_MASS, abs=1e-9)

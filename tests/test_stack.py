@@ -7,10 +7,8 @@ checked from the LCM log, which must replay with lcm-logplayer.
 
 import signal
 import subprocess
-import threading
 import time
 
-import numpy as np
 import pytest
 
 from common.bus import Bus

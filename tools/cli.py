@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import logging
-import os
 import sys
 
 # name -> (module, one-line help). Listed in --help only when the module is present.
@@ -52,13 +50,6 @@ def usage(cmds: dict) -> str:
     return "\n".join(lines)
 
 
-def setup_logging():
-    level = os.environ.get("TRAJLIB_LOG", "INFO").upper()
-    logging.basicConfig(level=getattr(logging, level, logging.INFO),
-                        format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
-
-
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     cmds = available()
@@ -69,6 +60,7 @@ def main(argv=None) -> int:
     if name not in cmds:
         print(f"trajlib: unknown command {name!r}\n\n{usage(cmds)}", file=sys.stderr)
         return 2
+    from common.logs import setup_logging
     setup_logging()
     module = importlib.import_module(cmds[name][0])
     return int(module.main(rest) or 0)

@@ -134,7 +134,7 @@ def walk_on_simulator(course_spec: str, course, out: Path, script_path: Path) ->
         f"  speed               {100 * s.speed:6.2f} cm/s",
         f"  max roll/pitch      {s.max_tilt:6.3f} rad     min body height {s.min_height:.3f} m",
         f"  fell                {'yes' if s.fell else 'no'}",
-        f"  modes (s)           " + ", ".join(f"{k} {v:.1f}" for k, v in sorted(s.modes.items())),
+        "  modes (s)           " + ", ".join(f"{k} {v:.1f}" for k, v in sorted(s.modes.items())),
     ]
     if tm:
         lines += [
