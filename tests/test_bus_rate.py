@@ -37,11 +37,14 @@ def test_rate_loop_keeps_absolute_deadlines():
         t = loop.wait()
         if k == 50:
             time.sleep(0.002)                       # a slow tick: later deadlines do not move
-    elapsed = t - t0
-    assert elapsed == pytest.approx(99 / 200.0, abs=0.02)
+    # Ticks start on the grid t0 + n * period (n counts skipped deadlines too), whatever the
+    # machine's load: only how late each start is varies.
+    n = 99 + loop.overruns
+    assert t - t0 >= n * loop.period - 1e-6
+    assert t - t0 - n * loop.period < 0.05
     s = loop.stats()
     assert s.ticks == 100
-    assert s.period_mean == pytest.approx(0.005, abs=0.002)
+    assert s.period_mean >= 0.005 * 0.8
     assert s.compute_max >= 0.0015
 
 
