@@ -15,6 +15,7 @@ import logging
 import math
 import os
 import queue
+import select
 import signal
 import socket
 import sys
@@ -22,6 +23,8 @@ import threading
 import time
 
 from common.errors import TrajlibError
+from common.mit_protocol import HOST_ID
+from common.logs import setup_logging
 
 log = logging.getLogger("sim_bridge")
 
@@ -129,15 +132,104 @@ def build(args):
     return core, (host, port)
 
 
+class FastUdpMulticast:
+    """The receive and reply path of one python-can udp_multicast bus without python-can's
+    per-frame machinery (select + recvmsg + timestamp ancillary data + Message objects per
+    frame, a receive thread and a queue): the bus's own socket, non-blocking, read dry by
+    the main loop between physics steps, each datagram decoded with the same msgpack
+    layout as can.interfaces.udp_multicast.utils.unpack_message; replies packed as
+    pack_message packs a can.Message(arbitration_id=0, data=reply, is_extended_id=False).
+
+    `probe(bus)` returns None when the bus is not a udp_multicast bus of the expected shape
+    (another python-can version or interface): the shell then uses python-can's recv in a
+    thread, as for socketcan and virtual buses."""
+
+    MAX = 4096
+
+    def __init__(self, name, bus, sock, dest):
+        import msgpack
+        self.name, self.bus, self.sock, self.dest = name, bus, sock, dest
+        self._unpack = msgpack.unpackb
+        self._pack = msgpack.packb
+        sock.setblocking(False)
+        # A 6-byte reply to the host packs to prefix + data + suffix: replies are built by
+        # concatenation, and replies heard back (ours on a multicast bus, or any other
+        # sender's of the same layout) are recognised without decoding.
+        marker = bytes([0xA5, 0x5A, 0xC3, 0x3C, 0x96, 0x69])
+        packed = self._packed(0, marker)
+        i = packed.find(marker)
+        assert i > 0 and packed.count(marker) == 1
+        self._reply_prefix, self._reply_suffix = packed[:i], packed[i + len(marker):]
+        self._reply_len = len(packed)
+        self._host_frame = (name, HOST_ID, b"", False, False, False)
+
+    def _packed(self, arb_id, data):
+        return self._pack({
+            "timestamp": 0.0, "arbitration_id": arb_id, "is_extended_id": False,
+            "is_remote_frame": False, "is_error_frame": False, "channel": None,
+            "dlc": len(data), "data": data, "is_fd": False, "bitrate_switch": False,
+            "error_state_indicator": False}, use_bin_type=True)
+
+    @classmethod
+    def probe(cls, name, bus):
+        mc = getattr(bus, "_multicast", None)
+        sock = getattr(mc, "_socket", None)
+        dest = getattr(mc, "_send_destination", None)
+        if type(bus).__name__ != "UdpMulticastBus" or not isinstance(sock, socket.socket) or not dest:
+            return None
+        try:
+            import msgpack  # noqa: F401  (python-can's udp_multicast needs it anyway)
+        except ImportError:
+            return None
+        return cls(name, bus, sock, dest)
+
+    def read(self, out: list, limit: int) -> int:
+        """Append up to `limit` frames that have arrived as (bus, id, data, ext, rtr, err)."""
+        recv, unpack, name, n = self.sock.recv, self._unpack, self.name, 0
+        prefix, suffix, rlen, host = self._reply_prefix, self._reply_suffix, self._reply_len, self._host_frame
+        while n < limit:
+            try:
+                raw = recv(self.MAX)
+            except (BlockingIOError, InterruptedError):
+                break
+            n += 1
+            if len(raw) == rlen and raw.startswith(prefix) and raw.endswith(suffix):
+                out.append(host)      # a reply to the host: counted and ignored by the core
+                continue
+            try:
+                m = unpack(raw, raw=False)
+                if m.get("is_fd"):
+                    continue          # what UdpMulticastBus does with FD frames (fd=False)
+                out.append((name, m["arbitration_id"], bytes(m["data"]), m["is_extended_id"],
+                            m["is_remote_frame"], m["is_error_frame"]))
+            except Exception:         # not a python-can datagram: a malformed frame
+                out.append((name, -1, b"", False, False, True))
+        return n
+
+    def send(self, arb_id: int, data: bytes):
+        """A standard-id data frame, as python-can's pack_message of a can.Message."""
+        self.sock.sendto(self._packed(arb_id, data), self.dest)
+
+    def send_reply(self, data: bytes):
+        if len(data) == 6:
+            self.sock.sendto(self._reply_prefix + data + self._reply_suffix, self.dest)
+        else:
+            self.send(HOST_ID, data)
+
+
 class Shell:
-    def __init__(self, core, mavlink_addr, duration=None):
+    #: Frames handled per batch between two physics steps at most, so that a flood of
+    #: frames cannot starve the physics or keep the loop from seeing a stop request.
+    DRAIN_LIMIT = 2000
+
+    def __init__(self, core, mavlink_addr, duration=None, stop: threading.Event | None = None):
         from common.bus import Bus, now_utime
 
         from .mocap import MavlinkEncoder
         self.core = core
         self.cfg = core.cfg
         self.duration = duration
-        self.stop = threading.Event()
+        self.stop = stop or threading.Event()
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.lcm = Bus()
         self.now_utime = now_utime
@@ -148,57 +240,99 @@ class Shell:
         self.buses = {}
         for name, bc in core.actuators.table.buses.items():
             self.buses[name] = bc.open()
-        self.threads = [threading.Thread(target=self._receive, args=(name, bus), daemon=True,
-                                         name=f"can:{name}") for name, bus in self.buses.items()]
+        fast = {name: FastUdpMulticast.probe(name, bus) for name, bus in self.buses.items()}
+        if os.environ.get("TRAJLIB_SIM_CAN_THREADS") or not all(fast.values()):
+            fast = {}          # python-can recv in a thread per bus, frames through a queue
+        self.fast = fast
+        self._socks = [f.sock for f in fast.values()]
+        self.threads = [] if fast else [
+            threading.Thread(target=self._receive, args=(name, bus), daemon=True, name=f"can:{name}")
+            for name, bus in self.buses.items()]
         self.sent_mocap = self.sent_states = 0
         self.send_errors = 0
 
     # -- I/O ----------------------------------------------------------------------
 
     def _receive(self, name, bus):
+        # Daemonic; looks at the stop flag at least every 0.1 s.
         while not self.stop.is_set():
             try:
                 msg = bus.recv(timeout=0.1)
             except Exception as e:  # a bus that went away: report, keep the sim running
                 if not self.stop.is_set():
                     log.error("CAN bus %s: receive failed: %s", name, e)
-                    time.sleep(0.5)
+                    self.stop.wait(0.5)
                 continue
             if msg is not None:
-                self.inbox.put((name, msg))
+                self.inbox.put((name, msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
+                                msg.is_remote_frame, msg.is_error_frame))
 
-    def _process(self, name, msg):
-        import can
-        reply = self.core.handle_can(msg.arbitration_id, bytes(msg.data), name,
-                                     is_extended=msg.is_extended_id, is_remote=msg.is_remote_frame,
-                                     is_error=msg.is_error_frame)
-        if reply is not None:
+    def _send_reply(self, name, data):
+        try:
+            f = self.fast.get(name)
+            if f is not None:
+                f.send_reply(data)
+            else:
+                import can
+                self.buses[name].send(can.Message(arbitration_id=0, data=data, is_extended_id=False))
+        except Exception as e:
+            self.send_errors += 1
+            if self.send_errors <= 10 or self.send_errors % 1000 == 0:
+                log.warning("CAN bus %s: reply not sent (%d so far): %s", name, self.send_errors, e)
+
+    def _handle(self, frames):
+        for name, data in self.core.handle_frames(frames):
+            self._send_reply(name, data)
+
+    def _drain(self, limit: int | None = None) -> int:
+        """Handle the frames that have arrived (at most `limit`) as one batch at the current
+        sim time; the number handled."""
+        limit = self.DRAIN_LIMIT if limit is None else limit
+        frames: list = []
+        if self.fast:
+            for f in self.fast.values():
+                f.read(frames, limit - len(frames))
+        else:
+            inbox = self.inbox
+            while len(frames) < limit:
+                try:
+                    frames.append(inbox.get_nowait())
+                except queue.Empty:
+                    break
+        if frames:
+            self._handle(frames)
+        return len(frames)
+
+    def _wait_frames(self, timeout: float):
+        """Block until a frame may have arrived or `timeout` passed (paced mode)."""
+        if timeout <= 0:
+            return
+        if self.fast:
             try:
-                self.buses[name].send(can.Message(arbitration_id=0, data=reply, is_extended_id=False))
-            except Exception as e:
-                self.send_errors += 1
-                log.warning("CAN bus %s: reply not sent: %s", name, e)
-
-    def _drain(self, limit: int = 2000):
-        # Bounded, so that a flood of frames cannot keep the loop from seeing a stop request.
-        inbox = self.inbox
-        n = 0
-        while n < limit and not inbox.empty() and not self.stop.is_set():
-            self._process(*inbox.get_nowait())
-            n += 1
+                select.select(self._socks, [], [], timeout)
+            except InterruptedError:
+                pass
+        else:
+            try:
+                item = self.inbox.get(timeout=timeout)
+            except queue.Empty:
+                return
+            self._handle([item])
 
     def _publish(self):
         core = self.core
-        for pkt in core.pop_mocap():
-            try:
-                self.udp.sendto(self.mav.encode(pkt), self.mav_addr)
-                self.sent_mocap += 1
-            except OSError as e:
-                self.send_errors += 1
-                log.warning("MAVLink send failed: %s", e)
-        for s in core.pop_states():
-            self.lcm.publish("SIM_STATE", s.to_lcm())
-            self.sent_states += 1
+        if core._mocap_out:
+            for pkt in core.pop_mocap():
+                try:
+                    self.udp.sendto(self.mav.encode(pkt), self.mav_addr)
+                    self.sent_mocap += 1
+                except OSError as e:
+                    self.send_errors += 1
+                    log.warning("MAVLink send failed: %s", e)
+        if core._states:
+            for s in core.pop_states():
+                self.lcm.publish("SIM_STATE", s)        # StateSample.encode: the LCM bytes
+                self.sent_states += 1
 
     # -- loop ---------------------------------------------------------------------
 
@@ -208,30 +342,30 @@ class Shell:
             t.start()
         speed = cfg.speed
         dt = core.dt
-        log.info("sim running: terrain %s, start %s, dt %.4f s, speed %s, CAN %s, MAVLink -> %s:%d, LCM %s",
+        stop = self.stop
+        log.info("sim running: terrain %s, start %s, dt %.4f s, speed %s, CAN %s%s, MAVLink -> %s:%d, LCM %s",
                  core.terrain.name or "?", core.start_pose.body.pos.round(3).tolist(), dt,
                  speed or "max", ", ".join(f"{b.interface}:{b.channel}:{b.port}"
                                            for b in core.actuators.table.buses.values()),
-                 *self.mav_addr, self.lcm.url)
+                 "" if self.fast else " (receive threads)", *self.mav_addr, self.lcm.url)
         wall0 = time.monotonic()
+        cpu0 = time.process_time()
         sim0 = core.time
+        end_time = None if self.duration is None else sim0 + self.duration - 1e-9
         rep_wall, rep_sim = wall0, sim0
         slips = 0
         self._publish()
-        while not self.stop.is_set():
-            if self.duration is not None and core.time - sim0 >= self.duration - 1e-9:
+        while not stop.is_set():
+            if end_time is not None and core.time >= end_time:
                 break
             if speed > 0:
                 target = wall0 + (core.time + dt - sim0) / speed
-                while True:
+                while not stop.is_set():
                     self._drain()
                     remaining = target - time.monotonic()
-                    if remaining <= 0 or self.stop.is_set():
+                    if remaining <= 0:
                         break
-                    try:
-                        self._process(*self.inbox.get(timeout=min(remaining, 0.05)))
-                    except queue.Empty:
-                        pass
+                    self._wait_frames(min(remaining, 0.05))
                 lag = time.monotonic() - target
                 if lag > cfg.max_lag:
                     slips += 1
@@ -241,6 +375,8 @@ class Shell:
                                     "(%d times)", speed, lag * 1e3, slips)
             else:
                 self._drain()
+            if stop.is_set():
+                break
             core.step()
             self._publish()
             now = time.monotonic()
@@ -251,32 +387,67 @@ class Shell:
                         speed or "max", "" if level == logging.INFO else ": cannot keep up")
                 rep_wall, rep_sim = now, core.time
         wall = time.monotonic() - wall0
+        cpu = time.process_time() - cpu0
         c = core.actuators.counters
-        log.info("sim stopped at t=%.3f s after %.2f s wall: real-time factor %.2f; CAN frames %d "
-                 "(commands %d, replies %d, malformed %d, unknown id %d, dropped %d/%d, timeouts %d); "
-                 "mocap sent %d dropped %d; SIM_STATE %d", core.time, wall,
+        log.info("sim stopped at t=%.3f s after %.2f s wall, %.2f s CPU: real-time factor %.2f; CAN "
+                 "frames %d (commands %d, replies %d, malformed %d, unknown id %d, dropped %d/%d, "
+                 "timeouts %d, own replies heard %d); mocap sent %d dropped %d; SIM_STATE %d; "
+                 "send errors %d", core.time, wall, cpu,
                  (core.time - sim0) / max(wall, 1e-9), c["frames"], c["commands"], c["replies"],
                  c["malformed"], c["unknown_id"], c["dropped_in"], c["dropped_out"], c["timeouts"],
-                 self.sent_mocap, core.mocap.dropped, self.sent_states)
+                 c["host_frames"], self.sent_mocap, core.mocap.dropped, self.sent_states,
+                 self.send_errors)
         return 0
 
     def close(self):
         self.stop.set()
+        deadline = time.monotonic() + 0.5       # daemonic threads: never wait long for them
         for t in self.threads:
-            t.join(timeout=1.0)
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
         for bus in self.buses.values():
             try:
                 bus.shutdown()
             except Exception:
                 pass
         self.udp.close()
+        try:
+            self.lcm.close()
+        except Exception:
+            pass
+
+
+#: After the first SIGINT/SIGTERM the process is out within this many seconds whatever
+#: the load: a watchdog ends it (status 0 once the loop has stopped) if teardown hangs.
+SHUTDOWN_GRACE = 5.0
+
+
+def install_signals(stop: threading.Event, state: dict):
+    """SIGINT/SIGTERM: set `stop` (every loop of the shell looks at it) and arm a watchdog;
+    a second signal exits at once."""
+    def watchdog():
+        if not stop.is_set():
+            return
+        log.warning("shutdown took more than %.0f s; exiting now", SHUTDOWN_GRACE)
+        logging.shutdown()
+        os._exit(0 if state.get("stopped") else 1)
+
+    def on_signal(signum, _frame):
+        if stop.is_set():                    # a second signal: out at once
+            os._exit(128 + signum)
+        stop.set()
+        t = threading.Timer(SHUTDOWN_GRACE, watchdog)
+        t.daemon = True
+        t.start()
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
 
 
 def main(argv=None) -> int:
-    if not logging.getLogger().handlers:
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
-                            datefmt="%H:%M:%S")
+    setup_logging()
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    stop, state = threading.Event(), {}
+    if threading.current_thread() is threading.main_thread():
+        install_signals(stop, state)         # before the (slow) build: a signal then is clean too
     if args.snapshot and "MUJOCO_GL" not in os.environ:
         os.environ["MUJOCO_GL"] = "egl"     # headless offscreen GL; must precede importing mujoco
     try:
@@ -284,6 +455,8 @@ def main(argv=None) -> int:
     except TrajlibError as e:
         print(f"trajlib sim: {e}", file=sys.stderr)
         return 2
+    if stop.is_set():
+        return 0
     if args.snapshot:
         why = core.world.snapshot(args.snapshot)
         if why:
@@ -291,18 +464,14 @@ def main(argv=None) -> int:
         else:
             log.info("snapshot written to %s", args.snapshot)
     try:
-        shell = Shell(core, addr, args.duration)
+        shell = Shell(core, addr, args.duration, stop=stop)
     except (TrajlibError, OSError) as e:
         print(f"trajlib sim: {e}", file=sys.stderr)
         return 2
-
-    def on_signal(signum, _frame):
-        shell.stop.set()
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
         return shell.run()
     finally:
+        state["stopped"] = True
         shell.close()
 
 

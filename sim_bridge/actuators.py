@@ -24,6 +24,7 @@ ignored; frames for ids not in the table are counted and ignored; frames to the 
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from common import mit_protocol as mit
 from common.config import ActuatorTable
-from common.mit_protocol import ProtocolError
+from common.mit_protocol import COMMAND_LEN, HOST_ID, SPECIAL_FRAMES, ProtocolError
 
 
 @dataclass
@@ -70,6 +71,21 @@ class ActuatorBank:
         self._dead[list(self.faults.dead)] = True
         self._any_dead = bool(self._dead.any())
         self._neg_effort = -self.effort
+        # Per joint, for the scalar (un)packing on the per-frame path: (lo, hi - lo) of
+        # p, v, kp, kd, t. The arithmetic is common.mit_protocol's, operation for operation.
+        self._scales = [(r.p[0], r.p[1] - r.p[0], r.v[0], r.v[1] - r.v[0], r.kp[0], r.kp[1] - r.kp[0],
+                         r.kd[0], r.kd[1] - r.kd[0], r.t[0], r.t[1] - r.t[0], r.p[1], r.v[1], r.t[1])
+                        for r in self.ranges]
+        self._can_ids = [a.can_id for a in table.actuators]
+        for cid in self._can_ids:
+            if not 0 < cid < 256:
+                raise ProtocolError(f"actuator id {cid} does not fit in byte 0")
+        # PD tick state: the oldest command time (NaN: recompute), the active mask as 0/1.
+        self._oldest_command = -np.inf
+        self._oldest_dirty = False
+        self._active = np.zeros(self.n)
+        self._active_dirty = True
+        self._tmp = np.zeros(self.n)
 
     # -- helpers -------------------------------------------------------------------
 
@@ -88,58 +104,81 @@ class ActuatorBank:
     def handle_frame(self, bus: str, arb_id: int, data: bytes, t: float, q, qd,
                      is_extended: bool = False, is_remote: bool = False,
                      is_error: bool = False) -> bytes | None:
-        """Process one received frame at sim time t; the reply's data bytes, or None."""
+        """Process one received frame at sim time t; the reply's data bytes, or None.
+
+        The per-frame path (1200 frames a second of sim time): scalar unpacking, no numpy
+        temporaries; the same arithmetic as common.mit_protocol."""
         c = self.counters
         c["frames"] += 1
         if is_error or is_remote or is_extended:
             c["malformed"] += 1
             return None
-        if arb_id == mit.HOST_ID:
+        if arb_id == HOST_ID:
             c["host_frames"] += 1
             return None
         j = self.index.get((bus, arb_id))
         if j is None:
             c["unknown_id"] += 1
             return None
-        if self._lost():
+        if self.faults.can_drop > 0.0 and self._lost():
             c["dropped_in"] += 1
             return None
-        if self.is_dead(j, t):
+        if self._any_dead and self.is_dead(j, t):
             c["dead"] += 1
             return None
-        data = bytes(data)
-        try:
-            kind = mit.classify(data)
-        except ProtocolError:
-            c["malformed"] += 1
-            return None
-        if kind == "enter":
+        if type(data) is not bytes:
+            data = bytes(data)
+        kind = SPECIAL_FRAMES.get(data)
+        if kind is None:
+            if len(data) != COMMAND_LEN:
+                c["malformed"] += 1
+                return None
+            pl, ps, vl, vs, kpl, kps, kdl, kds, tl, ts = self._scales[j][:10]
+            d3, d6 = data[3], data[6]
+            self.p_des[j] = ((data[0] << 8) | data[1]) * ps / 65535 + pl
+            self.v_des[j] = ((data[2] << 4) | (d3 >> 4)) * vs / 4095 + vl
+            self.kp[j] = (((d3 & 0xF) << 8) | data[4]) * kps / 4095 + kpl
+            self.kd[j] = ((data[5] << 4) | (d6 >> 4)) * kds / 4095 + kdl
+            self.t_ff[j] = (((d6 & 0xF) << 8) | data[7]) * ts / 4095 + tl
+            self.last_command[j] = t
+            self._oldest_dirty = True
+            if self.timed_out[j]:
+                self.timed_out[j] = False
+                self._active_dirty = True
+            c["commands"] += 1
+        elif kind == "enter":
             self.motor_mode[j] = True
             self._zero_command(j)
+            self._active_dirty = True
             c["enter"] += 1
         elif kind == "exit":
             self.motor_mode[j] = False
             self._zero_command(j)
+            self._active_dirty = True
             c["exit"] += 1
-        elif kind == "zero":
+        else:
             self.zero_offset[j] = float(q[j])
             c["zero"] += 1
-        else:
-            p, v, kp, kd, tff = mit.unpack_command(data, self.ranges[j])
-            self.p_des[j], self.v_des[j], self.kp[j], self.kd[j], self.t_ff[j] = p, v, kp, kd, tff
-            self.last_command[j] = t
-            self.timed_out[j] = False
-            c["commands"] += 1
-        if self._lost():
+        if self.faults.can_drop > 0.0 and self._lost():
             c["dropped_out"] += 1
             return None
         c["replies"] += 1
         return self.reply(j, q, qd)
 
     def reply(self, j: int, q, qd) -> bytes:
-        d = self.direction[j]
-        return mit.pack_reply(self.table.actuators[j].can_id, d * (float(q[j]) - self.zero_offset[j]),
-                              d * float(qd[j]), d * float(self.tau[j]), self.ranges[j])
+        """(id, p, v, torque) of joint j, packed as common.mit_protocol.pack_reply does."""
+        d = float(self.direction[j])
+        pl, ps, vl, vs, _, _, _, _, tl, ts, ph, vh, th = self._scales[j]
+        p = d * (float(q[j]) - float(self.zero_offset[j]))
+        v = d * float(qd[j])
+        tau = d * float(self.tau[j])
+        if not (math.isfinite(p) and math.isfinite(v) and math.isfinite(tau)):
+            raise ProtocolError(f"cannot pack non-finite value in reply ({p}, {v}, {tau})")
+        pi = int((min(max(p, pl), ph) - pl) * 65535 / ps)
+        vi = int((min(max(v, vl), vh) - vl) * 4095 / vs)
+        ti = int((min(max(tau, tl), th) - tl) * 4095 / ts)
+        return bytes((self._can_ids[j], pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (ti >> 8),
+                      ti & 0xFF))
 
     def _zero_command(self, j):
         self.p_des[j] = self.v_des[j] = self.kp[j] = self.kd[j] = self.t_ff[j] = 0.0
@@ -147,22 +186,38 @@ class ActuatorBank:
     # -- onboard PD ----------------------------------------------------------------
 
     def update(self, t: float, q, qd) -> np.ndarray:
-        """One PD tick of every actuator at sim time t; returns the joint torques."""
-        stale = (t - self.last_command) > self.timeout
-        if (stale & ~self.timed_out).any():
-            newly = stale & ~self.timed_out & self.motor_mode & np.isfinite(self.last_command)
-            self.counters["timeouts"] += int(newly.sum())
-            self.timed_out |= stale
-        active = self.motor_mode & ~self.timed_out
+        """One PD tick of every actuator at sim time t; returns the joint torques (a new
+        array). Time-outs are looked at only when the oldest command is older than the
+        time-out; the active mask is kept until a frame or a time-out changes it."""
+        if self._oldest_dirty:
+            self._oldest_command = float(self.last_command.min())
+            self._oldest_dirty = False
+        if t - self._oldest_command > self.timeout:
+            stale = (t - self.last_command) > self.timeout
+            if (stale & ~self.timed_out).any():
+                newly = stale & ~self.timed_out & self.motor_mode & np.isfinite(self.last_command)
+                self.counters["timeouts"] += int(newly.sum())
+                self.timed_out |= stale
+                self._active_dirty = True
+        if self._active_dirty:
+            self._active[:] = self.motor_mode & ~self.timed_out
+            self._active_dirty = False
+        active = self._active
         if self._any_dead and t >= self.faults.dead_after:
-            active &= ~self._dead
+            active = active * ~self._dead
         d = self.direction
         # kp (p_des - d (q - z)) + kd (v_des - d qd) + t_ff, in motor coordinates.
-        tau_m = self.p_des - d * (q - self.zero_offset)
+        tau_m = np.subtract(q, self.zero_offset)
+        tau_m *= d
+        np.subtract(self.p_des, tau_m, out=tau_m)
         tau_m *= self.kp
-        tau_m += self.kd * (self.v_des - d * qd)
+        tmp = np.multiply(d, qd, out=self._tmp)
+        np.subtract(self.v_des, tmp, out=tmp)
+        tmp *= self.kd
+        tau_m += tmp
         tau_m += self.t_ff
-        np.clip(tau_m, self._neg_effort, self.effort, out=tau_m)
+        np.maximum(tau_m, self._neg_effort, out=tau_m)
+        np.minimum(tau_m, self.effort, out=tau_m)
         tau_m *= active
         tau_m *= d
         self.tau = tau_m

@@ -16,6 +16,7 @@ instant are equal and comparable with receive times.
 from __future__ import annotations
 
 import logging
+import struct
 from dataclasses import dataclass
 from typing import Callable
 
@@ -49,12 +50,32 @@ class StateSample:
         m = sim_state_t()
         m.utime = self.utime
         m.sim_time = s.time
-        m.pos, m.quat, m.vel, m.omega = (list(map(float, a)) for a in (s.pos, s.quat, s.vel, s.omega))
-        m.q, m.qd, m.tau = (list(map(float, a)) for a in (s.q, s.qd, s.tau))
-        m.foot_pos = [list(map(float, f)) for f in s.foot_pos]
-        m.foot_force = [list(map(float, f)) for f in s.foot_force]
+        m.pos, m.quat, m.vel, m.omega = s.pos.tolist(), s.quat.tolist(), s.vel.tolist(), s.omega.tolist()
+        m.q, m.qd, m.tau = s.q.tolist(), s.qd.tolist(), s.tau.tolist()
+        m.foot_pos = s.foot_pos.tolist()
+        m.foot_force = s.foot_force.tolist()
         m.contact = [bool(c) for c in s.contact]
         return m
+
+    def encode(self) -> bytes:
+        """The LCM bytes of to_lcm() (sim_state_t.encode), without building the message:
+        fingerprint, utime, sim_time, then the doubles in field order, contact as int8."""
+        s = self.state
+        return b"".join((_sim_state_fingerprint(), _HEAD.pack(self.utime, s.time), np.concatenate(
+            (s.pos, s.quat, s.vel, s.omega, s.q, s.qd, s.tau, np.ravel(s.foot_pos),
+             np.ravel(s.foot_force))).astype(">f8").tobytes(),
+            np.asarray(s.contact, dtype=bool).astype(np.int8).tobytes()))
+
+
+_HEAD = struct.Struct(">qd")
+_FP = []
+
+
+def _sim_state_fingerprint() -> bytes:
+    if not _FP:
+        from lcmtypes import sim_state_t
+        _FP.append(sim_state_t._get_packed_fingerprint())
+    return _FP[0]
 
 
 class SimCore:
@@ -90,6 +111,8 @@ class SimCore:
         self._next_state = 0
         self._states: list = []
         self._mocap_out: list = []
+        self._mocap_queue = self.mocap._queue
+        self._next_mocap_time = self._next_state_time = 0.0
         self.world.reset(self.start_pose, hold=cfg.start.hold)
         self._pre_step_outputs()
 
@@ -114,39 +137,69 @@ class SimCore:
 
     def handle_can(self, arb_id: int, data: bytes, bus: str = "main", **flags) -> bytes | None:
         """One frame from the bus at the current sim time; the reply data (to id 0) or None."""
-        q, qd = self.world.joint_state()
-        reply = self.actuators.handle_frame(bus, arb_id, data, self.time, q, qd, **flags)
+        q, qd = self.world.joint_views()
+        reply = self.actuators.handle_frame(bus, arb_id, data, self.world.data.time, q, qd, **flags)
         if self.world.held and self.actuators.counters["commands"] > 0:
             self.world.release()
         return reply
+
+    def handle_frames(self, frames) -> list:
+        """Frames that arrived between two physics steps, handled in order at the current
+        sim time: an iterable of (bus, arb_id, data, is_extended, is_remote, is_error);
+        returns [(bus, reply data)] of the replies due."""
+        world, acts = self.world, self.actuators
+        q, qd = world.joint_views()
+        t = world.data.time
+        handle = acts.handle_frame
+        out = []
+        for bus, arb_id, data, ext, rtr, err in frames:
+            reply = handle(bus, arb_id, data, t, q, qd, ext, rtr, err)
+            if reply is not None:
+                out.append((bus, reply))
+        if world.held and acts.counters["commands"] > 0:
+            world.release()
+        return out
 
     # -- stepping --------------------------------------------------------------------
 
     def step(self, n: int = 1):
         """Advance n physics steps; the firmware PD runs every pd_period of sim time."""
         world, acts = self.world, self.actuators
+        data = world.data
+        q, qd = world.joint_views()
+        pd_every = self.pd_every
+        outputs = self._pre_step_outputs
         for _ in range(n):
-            if self.steps % self.pd_every == 0:
-                q, qd = world.joint_state()
-                world.set_torque(acts.update(world.time, q, qd))
+            if self.steps % pd_every == 0:
+                if not world._views:
+                    q, qd = world.joint_views()
+                world.set_torque(acts.update(data.time, q, qd))
             world.step()
             self.steps += 1
-            self._pre_step_outputs()
+            t = data.time
+            # Cheap tests first: a sample or a packet is due only every few steps.
+            if (t + 1e-9 >= self._next_mocap_time
+                    or (self._mocap_queue and self._mocap_queue[0].due_time <= t + 1e-9)
+                    or (t + 1e-9 >= self._next_state_time and self.record_states)):
+                outputs()
 
     def _pre_step_outputs(self):
         """Samples due at the current time: mocap and SIM_STATE (one stamp for both)."""
         t = self.world.time
+        mocap = self.mocap
         stamp = None
-        if self.mocap.due(t):
+        if mocap.due(t):
             stamp = self.stamp(t)
-            self.mocap.sample(t, self.world.body_pose(), stamp)
-        if self.mocap._queue and self.mocap._queue[0].due_time <= t + 1e-9:
-            self._mocap_out.extend(self.mocap.pop_ready(t))
+            mocap.sample(t, self.world.body_pose(), stamp)
+        if mocap._queue and mocap._queue[0].due_time <= t + 1e-9:
+            self._mocap_out.extend(mocap.pop_ready(t))
         if self.record_states and t + 1e-9 >= self._next_state * self.state_period:
             while self._next_state * self.state_period <= t + 1e-9:
                 self._next_state += 1
             self._states.append(StateSample(self.stamp(t) if stamp is None else stamp,
                                             self.world.state()))
+        self._next_mocap_time = mocap.next_sample_time()
+        self._next_state_time = self._next_state * self.state_period
 
     def run_for(self, duration: float):
         self.step(max(0, int(round(duration / self.dt))))

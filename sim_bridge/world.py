@@ -14,6 +14,7 @@ Everything here is in-process and socket-free.
 from __future__ import annotations
 
 import logging
+import math
 import os
 from dataclasses import dataclass
 
@@ -175,7 +176,33 @@ class World:
                     raise RuntimeError(f"MuJoCo model lacks geom {g}")
                 self._leg_of_geom[gid] = leg
         self._force6 = np.zeros(6)
+        self._init_views()
         self._init_patches()
+
+    def _init_views(self):
+        """Views into MjData (its arrays never move) for the per-step paths: slices where
+        the joints' addresses are contiguous (they are for the project's model), so that
+        reading q, qd and writing torques costs no fancy indexing."""
+        d = self.data
+
+        def view(arr, idx):
+            idx = np.asarray(idx)
+            if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+                return arr[int(idx[0]):int(idx[0]) + len(idx)], True
+            return None, False
+        self._qv, ok_q = view(d.qpos, self.jm.qpos)
+        self._qdv, ok_qd = view(d.qvel, self.dofs)
+        self._tauv, ok_tau = view(d.qfrc_applied, self.dofs)
+        self._views = ok_q and ok_qd and ok_tau
+        self._xpos = d.xpos
+        self._foot_ids = [int(b) for b in self.jm.foot_bodies]
+        # Bodies whose external contact force (cfrc_ext) is the leg's: lower leg + foot.
+        self._leg_bodies = [sorted({int(self.model.geom_bodyid[g]) for g in np.flatnonzero(self._leg_of_geom == leg)})
+                            for leg in range(N_LEGS)]
+        self._leg_body_pairs = None
+        if all(len(b) == 2 for b in self._leg_bodies):
+            self._leg_body_pairs = (np.array([b[0] for b in self._leg_bodies]),
+                                    np.array([b[1] for b in self._leg_bodies]))
 
     def _build_spec(self):
         mj = self._mj
@@ -246,7 +273,7 @@ class World:
         # Column height = terrain height at the column centre (edges clamp: the board
         # continues flat past its border, as HeightMap.height does).
         self._pgrid = self.terrain.height(xc[None, :], yc[:, None])
-        self._pcells = np.full((N_LEGS, 2), -10**9, dtype=np.int64)
+        self._pcells = [(-10**9, -10**9)] * N_LEGS      # (column, row) of each foot's cell
         self._porigin = np.array([self._px0, self._py0])
         self._inv_cell = 1.0 / c
         off = np.arange(PATCH) - PATCH // 2
@@ -259,23 +286,27 @@ class World:
                                        for k in range(PATCH * PATCH)] for n in LEGS])
 
     def _update_patches(self):
-        """Move each leg's patch under its foot when the foot has moved to another cell."""
+        """Move each leg's patch under its foot when the foot has moved to another cell.
+
+        Runs before every physics step, so the check is scalar (no numpy on 4 x 2 values);
+        the re-placement itself happens only when a foot crosses a cell boundary."""
+        xp = self._xpos
+        x0, y0, inv = self._px0, self._py0, self._inv_cell
+        pcells = self._pcells
+        for leg, b in enumerate(self._foot_ids):
+            cell = (math.floor((xp.item(b, 0) - x0) * inv), math.floor((xp.item(b, 1) - y0) * inv))
+            if cell != pcells[leg]:
+                self._place_patch(leg, cell)
+
+    def _place_patch(self, leg: int, cell: tuple):
         c = self.physics.patch_cell
-        feet = self.data.xpos[self.jm.foot_bodies, :2]
-        feet -= self._porigin
-        feet *= self._inv_cell
-        cells = np.floor(feet).astype(np.int64)
-        if (cells == self._pcells).all():
-            return
-        self._pcells = cells
+        self._pcells[leg] = cell
         ny, nx = self._pgrid.shape
-        ix = np.clip(cells[:, 0:1] + self._poff_x[None, :], 0, nx - 1)
-        iy = np.clip(cells[:, 1:2] + self._poff_y[None, :], 0, ny - 1)
-        mocap = np.zeros((N_LEGS, 3))
-        mocap[:, 0] = self._px0 + (cells[:, 0] + 0.5) * c
-        mocap[:, 1] = self._py0 + (cells[:, 1] + 0.5) * c
-        self.data.mocap_pos[self._patch_mocap] = mocap
-        self.model.geom_pos[self._patch_geoms, 2] = self._pgrid[iy, ix] - 0.5 * PATCH_DEPTH
+        ix = np.clip(cell[0] + self._poff_x, 0, nx - 1)
+        iy = np.clip(cell[1] + self._poff_y, 0, ny - 1)
+        self.data.mocap_pos[self._patch_mocap[leg]] = (self._px0 + (cell[0] + 0.5) * c,
+                                                       self._py0 + (cell[1] + 0.5) * c, 0.0)
+        self.model.geom_pos[self._patch_geoms[leg], 2] = self._pgrid[iy, ix] - 0.5 * PATCH_DEPTH
 
     # -- state ------------------------------------------------------------------
 
@@ -291,7 +322,7 @@ class World:
         self.data.qvel[:] = 0.0
         self.set_torque(np.zeros(12))
         mj.mj_forward(self.model, self.data)
-        self._pcells[:] = -10**9
+        self._pcells = [(-10**9, -10**9)] * N_LEGS
         self._update_patches()
         mj.mj_forward(self.model, self.data)
         self.held = hold
@@ -304,7 +335,10 @@ class World:
 
     def set_torque(self, tau):
         self.tau = np.asarray(tau, float)
-        self.data.qfrc_applied[self.dofs] = self.tau
+        if self._views:
+            self._tauv[:] = self.tau
+        else:
+            self.data.qfrc_applied[self.dofs] = self.tau
 
     def step(self):
         if self.held:
@@ -314,44 +348,66 @@ class World:
         self._mj.mj_step(self.model, self.data)
 
     def joint_state(self):
+        """(q, qd), copies."""
         d = self.data
         return d.qpos[self.jm.qpos], d.qvel[self.dofs]
+
+    def joint_views(self):
+        """(q, qd) as live views into MjData where possible (no copies): read them at
+        once, they change with the next step."""
+        if self._views:
+            return self._qv, self._qdv
+        return self.joint_state()
 
     def body_pose(self) -> Pose:
         a = self.jm.root_qpos
         qp = self.data.qpos
         return Pose(qp[a:a + 3].copy(), qp[a + 3:a + 7].copy())
 
-    def state(self) -> WorldState:
+    def contact_forces(self):
+        """(force (4, 3), contact (4,)): the force of the terrain on each foot + lower leg
+        (world frame) and whether that leg touches anything.
+
+        The force is the force part of MuJoCo's cfrc_ext (mj_rnePostConstraint: every
+        contact's force, mj_contactForce rotated out of the contact frame, added to geom2's
+        body and subtracted from geom1's) summed over the leg's two bodies: the same
+        quantity as a Python loop over the contacts, in one C call. Robot geoms collide with
+        the terrain only, so every contact force on these bodies is the terrain's."""
         mj, m, d = self._mj, self.model, self.data
-        a, v = self.jm.root_qpos, self.jm.root_qvel
-        quat = d.qpos[a + 3:a + 7].copy()
-        force = np.zeros((N_LEGS, 3))
         contact = np.zeros(N_LEGS, dtype=bool)
-        if d.ncon:
-            geoms = d.contact.geom
-            legs = self._leg_of_geom[geoms]                  # (ncon, 2)
-            frames = d.contact.frame
-            for i in np.flatnonzero((legs >= 0).any(axis=1)):
-                mj.mj_contactForce(m, d, int(i), self._force6)
-                # Contact frame rows: normal (geom1 -> geom2), two tangents; the force is
-                # what geom1 exerts on geom2.
-                f = frames[i].reshape(3, 3).T @ self._force6[:3]
-                leg1, leg2 = legs[i]
-                if leg2 >= 0:
-                    force[leg2] += f
-                    contact[leg2] = True
-                if leg1 >= 0:
-                    force[leg1] -= f
-                    contact[leg1] = True
+        if not d.ncon:
+            return np.zeros((N_LEGS, 3)), contact
+        legs = self._leg_of_geom[d.contact.geom]
+        legs = legs[legs >= 0]
+        if not legs.size:
+            return np.zeros((N_LEGS, 3)), contact
+        contact[legs] = True
+        mj.mj_rnePostConstraint(m, d)
+        ext = d.cfrc_ext                     # zero on bodies without contacts
+        if self._leg_body_pairs is not None:
+            a, b = self._leg_body_pairs
+            return ext[a, 3:6] + ext[b, 3:6], contact
+        force = np.zeros((N_LEGS, 3))
+        for leg in range(N_LEGS):
+            for body in self._leg_bodies[leg]:
+                force[leg] += ext[body, 3:6]
+        return force, contact
+
+    def state(self) -> WorldState:
+        mj, d = self._mj, self.data
+        a, v = self.jm.root_qpos, self.jm.root_qvel
+        qpos, qvel = d.qpos, d.qvel
+        quat = qpos[a + 3:a + 7].copy()
+        force, contact = self.contact_forces()
         rot = np.empty(9)
         mj.mju_quat2Mat(rot, quat)
+        q, qd = self.joint_views()
         return WorldState(
-            time=float(d.time), pos=d.qpos[a:a + 3].copy(), quat=quat,
-            vel=d.qvel[v:v + 3].copy(),
-            omega=rot.reshape(3, 3) @ d.qvel[v + 3:v + 6],   # MuJoCo: body-frame omega
-            q=d.qpos[self.jm.qpos].copy(), qd=d.qvel[self.dofs].copy(), tau=self.tau.copy(),
-            foot_pos=d.xpos[self.jm.foot_bodies].copy(), foot_force=force, contact=contact)
+            time=float(d.time), pos=qpos[a:a + 3].copy(), quat=quat,
+            vel=qvel[v:v + 3].copy(),
+            omega=rot.reshape(3, 3) @ qvel[v + 3:v + 6],   # MuJoCo: body-frame omega
+            q=q.copy(), qd=qd.copy(), tau=self.tau.copy(),
+            foot_pos=self._xpos[self.jm.foot_bodies], foot_force=force, contact=contact)
 
     # -- pictures ----------------------------------------------------------------
 

@@ -227,3 +227,76 @@ def test_simcore_in_process_stands_with_can_bytes():
     assert s.foot_force[:, 2].sum() == pytest.approx(load_model().total_mass * 9.81, rel=0.05)
     assert s.contact.all()
     assert len(core.pop_mocap()) == 101 and len(core.pop_states()) == 201
+
+
+def _contact_forces_loop(world):
+    """Reference: the force of the terrain on each leg, contact by contact (mj_contactForce)."""
+    import mujoco
+    m, d = world.model, world.data
+    force, contact, f6 = np.zeros((4, 3)), np.zeros(4, bool), np.zeros(6)
+    legs = world._leg_of_geom[d.contact.geom] if d.ncon else np.zeros((0, 2), int)
+    for i in np.flatnonzero((legs >= 0).any(axis=1)):
+        mujoco.mj_contactForce(m, d, int(i), f6)
+        f = d.contact.frame[i].reshape(3, 3).T @ f6[:3]     # what geom1 exerts on geom2
+        l1, l2 = legs[i]
+        if l2 >= 0:
+            force[l2] += f
+            contact[l2] = True
+        if l1 >= 0:
+            force[l1] -= f
+            contact[l1] = True
+    return force, contact
+
+
+@pytest.mark.parametrize("terrain", ["flat", "steps1"])
+def test_fast_paths_match_the_reference_computations(terrain):
+    """The per-step and per-sample fast paths compute what the plain versions compute:
+    contact forces (cfrc_ext vs a loop over contacts), SIM_STATE bytes, batched frames."""
+    from sim_bridge.core import SimCore
+    core = SimCore.build(terrain)
+    twin = SimCore.build(terrain)
+    s0 = core.start_pose
+    for c in (core, twin):
+        for a in TABLE.actuators:
+            c.handle_can(a.can_id, mit.ENTER_MOTOR_MODE)
+    for k in range(600):
+        if k % 5 == 0:
+            kp = 7.5 if k < 400 else 1.0                      # then sag: more contacts
+            frames = [("main", a.can_id, mit.pack_command(a.to_motor(s0.q[a.joint]), 0, kp, 0.32, 0,
+                                                          a.ranges), False, False, False)
+                      for a in TABLE.actuators]
+            replies = core.handle_frames(frames)
+            assert replies == [("main", twin.handle_can(f[1], f[2])) for f in frames]
+        core.step()
+        twin.step()
+        if k % 13 == 0:
+            f_ref, c_ref = _contact_forces_loop(core.world)
+            f, c = core.world.contact_forces()
+            assert (c == c_ref).all()
+            assert np.allclose(f, f_ref, atol=1e-9)
+    assert np.array_equal(core.state().q, twin.state().q)         # batched = one by one
+    for s in core.pop_states()[-5:]:
+        assert s.encode() == s.to_lcm().encode()
+
+
+def test_mocap_scalar_conversion_matches_frames():
+    rng = np.random.default_rng(3)
+    for yaw in (0.0, 1.2, -2.9):
+        emu = MocapEmulator(MocapConfig(frame_yaw=yaw, frame_pos=(0.4, -1.0, 0.1)))
+        for _ in range(200):
+            body = Pose(rng.normal(size=3), quat_from_rpy(*rng.uniform(-3, 3, 3)))
+            ref = emu.frame.world_to_ned(body)
+            pos, q = emu._to_ned(body)
+            assert np.allclose(pos, ref.pos, atol=1e-12) and np.allclose(q, ref.quat, atol=1e-12)
+
+
+def test_reply_packing_matches_protocol():
+    b = bank()
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        q, qd = rng.uniform(-15, 15, 12), rng.uniform(-40, 40, 12)
+        b.tau = rng.uniform(-3, 3, 12)
+        for j, a in enumerate(TABLE.actuators):
+            d = b.direction[j]
+            assert b.reply(j, q, qd) == mit.pack_reply(a.can_id, d * (q[j] - b.zero_offset[j]),
+                                                       d * qd[j], d * b.tau[j], a.ranges)

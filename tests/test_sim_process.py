@@ -235,3 +235,69 @@ def test_stands_ten_seconds_on_can_setpoints(lcm_url, can_port, terrain, start, 
     rp = np.array([quat_to_rpy(s.quat)[:2] for s in window])
     assert np.all(np.abs(z - z_expected) < 0.01), (z.min(), z.max(), z_expected)
     assert np.all(np.abs(rp) < 0.05), np.abs(rp).max(axis=0)
+
+
+def test_fast_udp_path_reads_what_python_can_sends(can_port):
+    """The shell's udp_multicast fast path decodes python-can's datagrams and packs replies
+    that python-can decodes."""
+    import can
+    from sim_bridge.__main__ import FastUdpMulticast
+    a, b = BusConfig("a", port=can_port).open(), BusConfig("b", port=can_port).open()
+    try:
+        fast = FastUdpMulticast.probe("main", b)
+        assert fast is not None
+        a.send(can.Message(arbitration_id=5, data=bytes(range(8)), is_extended_id=False))
+        a.send(can.Message(arbitration_id=0x1234, data=b"\x01", is_extended_id=True))
+        a.send(can.Message(arbitration_id=7, is_remote_frame=True, is_extended_id=False))
+        fast.send_reply(b"\x01\x02\x03\x04\x05\x06")
+        time.sleep(0.2)
+        got = []
+        fast.read(got, 100)
+        assert got[:3] == [("main", 5, bytes(range(8)), False, False, False),
+                           ("main", 0x1234, b"\x01", True, False, False),
+                           ("main", 7, b"", False, True, False)]
+        assert got[3][:2] == ("main", 0)                       # our own reply heard back
+        msgs = [m for m in iter(lambda: a.recv(0.2), None)]
+        reply = [m for m in msgs if m.arbitration_id == 0]
+        assert len(reply) == 1 and bytes(reply[0].data) == b"\x01\x02\x03\x04\x05\x06"
+        assert not reply[0].is_extended_id and reply[0].dlc == 6
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+@pytest.mark.parametrize("speed", ["1", "0"])
+def test_sigterm_is_prompt_under_a_can_flood(lcm_url, can_port, speed):
+    """SIGTERM while a client floods the bus (several threads sending as fast as they can):
+    clean exit 0 within a few seconds, paced or unpaced."""
+    sim = Sim(can_port, "--terrain", "rocks1", "--speed", speed,
+              "--mavlink-out", f"127.0.0.1:{free_udp_port()}")
+    stop = threading.Event()
+
+    def flood():
+        import can
+        bus = BusConfig("flood", port=can_port).open()
+        frames = [can.Message(arbitration_id=a.can_id, is_extended_id=False,
+                              data=mit.pack_command(0.0, 0.0, 1.0, 0.1, 0.0, a.ranges))
+                  for a in TABLE.actuators]
+        try:
+            while not stop.is_set():
+                for f in frames:
+                    bus.send(f)
+        finally:
+            bus.shutdown()
+    threads = [threading.Thread(target=flood, daemon=True) for _ in range(3)]
+    for t in threads:
+        t.start()
+    try:
+        time.sleep(2.0)
+        t0 = time.monotonic()
+        sim.proc.send_signal(signal.SIGTERM)
+        sim.proc.wait(timeout=20)
+        took = time.monotonic() - t0
+    finally:
+        stop.set()
+        rc, out = sim.close()
+    assert rc == 0, out
+    assert took < 8.0, (took, out)
+    assert "sim stopped" in out
