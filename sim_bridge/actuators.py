@@ -24,7 +24,6 @@ ignored; frames for ids not in the table are counted and ignored; frames to the 
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from dataclasses import dataclass
 
@@ -71,11 +70,6 @@ class ActuatorBank:
         self._dead[list(self.faults.dead)] = True
         self._any_dead = bool(self._dead.any())
         self._neg_effort = -self.effort
-        # Per joint, for the scalar (un)packing on the per-frame path: (lo, hi - lo) of
-        # p, v, kp, kd, t. The arithmetic is common.mit_protocol's, operation for operation.
-        self._scales = [(r.p[0], r.p[1] - r.p[0], r.v[0], r.v[1] - r.v[0], r.kp[0], r.kp[1] - r.kp[0],
-                         r.kd[0], r.kd[1] - r.kd[0], r.t[0], r.t[1] - r.t[0], r.p[1], r.v[1], r.t[1])
-                        for r in self.ranges]
         self._can_ids = [a.can_id for a in table.actuators]
         for cid in self._can_ids:
             if not 0 < cid < 256:
@@ -106,8 +100,8 @@ class ActuatorBank:
                      is_error: bool = False) -> bytes | None:
         """Process one received frame at sim time t; the reply's data bytes, or None.
 
-        The per-frame path (1200 frames a second of sim time): scalar unpacking, no numpy
-        temporaries; the same arithmetic as common.mit_protocol."""
+        The per-frame path (1200 frames a second of sim time): the frame is (un)packed by
+        common.mit_protocol, the one protocol module the driver uses too."""
         c = self.counters
         c["frames"] += 1
         if is_error or is_remote or is_extended:
@@ -133,13 +127,8 @@ class ActuatorBank:
             if len(data) != COMMAND_LEN:
                 c["malformed"] += 1
                 return None
-            pl, ps, vl, vs, kpl, kps, kdl, kds, tl, ts = self._scales[j][:10]
-            d3, d6 = data[3], data[6]
-            self.p_des[j] = ((data[0] << 8) | data[1]) * ps / 65535 + pl
-            self.v_des[j] = ((data[2] << 4) | (d3 >> 4)) * vs / 4095 + vl
-            self.kp[j] = (((d3 & 0xF) << 8) | data[4]) * kps / 4095 + kpl
-            self.kd[j] = ((data[5] << 4) | (d6 >> 4)) * kds / 4095 + kdl
-            self.t_ff[j] = (((d6 & 0xF) << 8) | data[7]) * ts / 4095 + tl
+            (self.p_des[j], self.v_des[j], self.kp[j], self.kd[j],
+             self.t_ff[j]) = mit.unpack_command(data, self.ranges[j])
             self.last_command[j] = t
             self._oldest_dirty = True
             if self.timed_out[j]:
@@ -166,19 +155,10 @@ class ActuatorBank:
         return self.reply(j, q, qd)
 
     def reply(self, j: int, q, qd) -> bytes:
-        """(id, p, v, torque) of joint j, packed as common.mit_protocol.pack_reply does."""
+        """(id, p, v, torque) of joint j as the firmware packs it (common.mit_protocol)."""
         d = float(self.direction[j])
-        pl, ps, vl, vs, _, _, _, _, tl, ts, ph, vh, th = self._scales[j]
-        p = d * (float(q[j]) - float(self.zero_offset[j]))
-        v = d * float(qd[j])
-        tau = d * float(self.tau[j])
-        if not (math.isfinite(p) and math.isfinite(v) and math.isfinite(tau)):
-            raise ProtocolError(f"cannot pack non-finite value in reply ({p}, {v}, {tau})")
-        pi = int((min(max(p, pl), ph) - pl) * 65535 / ps)
-        vi = int((min(max(v, vl), vh) - vl) * 4095 / vs)
-        ti = int((min(max(tau, tl), th) - tl) * 4095 / ts)
-        return bytes((self._can_ids[j], pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (ti >> 8),
-                      ti & 0xFF))
+        return mit.pack_reply(self._can_ids[j], d * (float(q[j]) - float(self.zero_offset[j])),
+                              d * float(qd[j]), d * float(self.tau[j]), self.ranges[j])
 
     def _zero_command(self, j):
         self.p_des[j] = self.v_des[j] = self.kp[j] = self.kd[j] = self.t_ff[j] = 0.0
