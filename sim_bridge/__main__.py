@@ -68,6 +68,8 @@ def parse_args(argv):
     ap.add_argument("--can-drop", type=float, metavar="P", help="probability a CAN frame is lost")
     ap.add_argument("--dead-actuator", action="append", default=[], metavar="NAME_OR_INDEX",
                     help="an actuator that neither hears nor replies (repeatable)")
+    ap.add_argument("--dead-after", type=float, metavar="S",
+                    help="sim time at which the --dead-actuator ones stop (default 0: from the start)")
     ap.add_argument("--speed", type=float, help="1.0 real time (default), 0 as fast as possible")
     ap.add_argument("--duration", type=float, metavar="S", help="stop after this much sim time")
     ap.add_argument("--sim-state-rate", type=float, metavar="HZ", help="SIM_STATE rate (200)")
@@ -106,7 +108,7 @@ def build(args):
                       noise_pos=args.mocap_noise_pos, noise_rot=args.mocap_noise_rot,
                       dropout=args.mocap_dropout, system_id=args.mavlink_system_id)
     dead = tuple(cfg.faults.dead_actuators) + tuple(actuator_index(a) for a in args.dead_actuator)
-    cfg = cfg.replace("faults", can_drop=args.can_drop, dead_actuators=dead)
+    cfg = cfg.replace("faults", can_drop=args.can_drop, dead_actuators=dead, dead_after=args.dead_after)
     cfg = cfg.replace("pacing", speed=args.speed, seed=args.seed)
     cfg = cfg.replace("sim_state", rate_hz=args.sim_state_rate)
     cfg = cfg.replace("actuators", timeout_ms=args.can_timeout_ms)

@@ -123,10 +123,11 @@ def test_tracking_rate_agreement_watchdog_and_nan(stack):
     assert status.commands_rejected >= 5 and status.watchdog == "limp"
 
 
-def test_dead_actuator_flagged_within_100ms(stack):
+@pytest.mark.parametrize("dead_after", [None, "1.5"])
+def test_dead_actuator_flagged_within_100ms(stack, dead_after):
     start, canrec, lcmrec, tmp_path = stack
-    start("--dead-actuator", JOINT_NAMES[DEAD])
-    publish_for(lcmrec, 1.0, q=standing_pose())
+    start("--dead-actuator", JOINT_NAMES[DEAD], *(("--dead-after", dead_after) if dead_after else ()))
+    publish_for(lcmrec, 1.0 if dead_after is None else 2.5, q=standing_pose())
     replies = [m for m in canrec.get() if m.arbitration_id == 0 and len(m.data) == 6]
     assert replies, "no replies on the bus"
     dead_replies = [m.timestamp for m in replies if m.data[0] == DEAD + 1]
@@ -135,6 +136,8 @@ def test_dead_actuator_flagged_within_100ms(stack):
     flagged = [s.utime * 1e-6 for _, s in lcmrec.get("JOINT_STATE") if s.fault[DEAD] & FAULT_NO_REPLY
                and s.utime * 1e-6 > silent_since]
     assert flagged, (tmp_path / "driver.log").read_text()[-2000:]
+    if dead_after is not None:
+        assert dead_replies, "the actuator should have replied before it died"
     if dead_replies:
         assert flagged[0] - silent_since <= 0.100
     else:   # dead from the start: flagged in the very first JOINT_STATE
