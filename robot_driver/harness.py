@@ -26,6 +26,18 @@ REPO = Path(__file__).resolve().parents[1]
 SIM_MAIN = REPO / "sim_bridge" / "__main__.py"
 
 
+def commands_on_bus(frames, table=None):
+    """[(timestamp, can_id, (p, v, kp, kd, t))] of the command frames among recorded frames."""
+    from common import mit_protocol as mp
+    by_id = {a.can_id: a for a in (table or load_actuators()).actuators}
+    out = []
+    for m in frames:
+        if m.arbitration_id in by_id and len(m.data) == 8 and mp.classify(bytes(m.data)) == "command":
+            out.append((m.timestamp, m.arbitration_id,
+                        mp.unpack_command(bytes(m.data), by_id[m.arbitration_id].ranges)))
+    return out
+
+
 def sim_available() -> bool:
     return SIM_MAIN.exists()
 

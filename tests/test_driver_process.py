@@ -17,11 +17,11 @@ import time
 import numpy as np
 import pytest
 
-from common import mit_protocol as mp
 from common.config import load_actuators
 from common.model import standing_pose
 from robot_driver.echo_actuators import EchoActuators
-from robot_driver.harness import CanRecorder, LcmRecorder, free_udp_port, spawn, start_driver, stop
+from robot_driver.harness import (CanRecorder, LcmRecorder, commands_on_bus, free_udp_port, spawn,
+                                  start_driver, stop)
 from robot_driver.driver import FAULT_NO_REPLY
 
 pytestmark = pytest.mark.slow
@@ -29,13 +29,6 @@ TABLE = load_actuators()
 BY_ID = {a.can_id: a for a in TABLE.actuators}
 
 
-def commands_on_bus(frames):
-    """[(timestamp, can_id, (p, v, kp, kd, t))] of the command frames among frames."""
-    out = []
-    for m in frames:
-        if m.arbitration_id in BY_ID and len(m.data) == 8 and mp.classify(bytes(m.data)) == "command":
-            out.append((m.timestamp, m.arbitration_id, mp.unpack_command(bytes(m.data), BY_ID[m.arbitration_id].ranges)))
-    return out
 
 
 @pytest.fixture

@@ -14,11 +14,11 @@ import time
 import numpy as np
 import pytest
 
-from common import mit_protocol as mp
 from common.config import load_actuators
 from common.model import JOINT_NAMES, standing_pose
 from robot_driver.driver import FAULT_NO_REPLY
-from robot_driver.harness import CanRecorder, LcmRecorder, sim_available, start_driver, start_sim, stop
+from robot_driver.harness import (CanRecorder, LcmRecorder, commands_on_bus, sim_available, start_driver,
+                                  start_sim, stop)
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not sim_available(), reason="sim_bridge/__main__.py does not exist yet: "
@@ -28,12 +28,6 @@ BY_ID = {a.can_id: a for a in TABLE.actuators}
 DEAD = 7   # back_left_hip_pitch
 
 
-def commands_on_bus(frames):
-    out = []
-    for m in frames:
-        if m.arbitration_id in BY_ID and len(m.data) == 8 and mp.classify(bytes(m.data)) == "command":
-            out.append((m.timestamp, m.arbitration_id, mp.unpack_command(bytes(m.data), BY_ID[m.arbitration_id].ranges)))
-    return out
 
 
 @pytest.fixture
