@@ -80,6 +80,8 @@ class Shell:
         self.stop = threading.Event()
         self.loop = RateLoop(args.rate)
         self.seq = 0
+        self.notes = 0                   # ticks whose command the safety post-check changed
+        self._last_note_log = -1e9
 
     def _on_estop(self, msg, _ch):
         with self._lock:
@@ -171,6 +173,11 @@ class Shell:
             if out.mode != last_mode:
                 log.info("mode %s: %s", MODE_NAMES[out.mode], out.reason)
                 last_mode = out.mode
+            if out.safety_note:
+                self.notes += 1
+                if t - self._last_note_log > 5.0:
+                    log.warning("safety: %s (%d ticks so far)", out.safety_note, self.notes)
+                    self._last_note_log = t
             if self.loop.ticks % every == 0:
                 self._publish_status(out, inp)
         self._shutdown()

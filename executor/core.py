@@ -69,6 +69,7 @@ class TickOutput:
     stance: np.ndarray
     body_target: Pose | None = None
     feet_target: np.ndarray | None = None
+    safety_note: str = ""               # what the post-check changed in the command, if anything
 
 
 class ExecutorCore:
@@ -243,7 +244,6 @@ class ExecutorCore:
         cmd, note = post_check(self.cfg.safety, cmd)
         if cmd.mode == MODE_PD and self.mode != HOLD:
             self._last_pd = cmd
-        if note and self.mode != ESTOP:
-            self.reason = note
-        return TickOutput(cmd, self.mode, self.reason, self.gait.steps_done, stance, body_target, feet_target)
+        return TickOutput(cmd, self.mode, self.reason, self.gait.steps_done, stance, body_target,
+                          feet_target, note)
 
