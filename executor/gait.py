@@ -49,6 +49,7 @@ class GaitConfig:
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
+    ref_slack: float = 0.065          # reference stance at most this far ahead of the real one, m
     max_shift: float = 0.06           # body moves at most about this far in one shift, m
     abort_margin: float = 0.005       # swing aborted (foot put down) when the measured centre
     abort_tilt: float = 0.12          # of mass gets this close to the edge, or the body tilts
@@ -267,8 +268,8 @@ class CrawlGait:
         self.ref[2] += cfg.step_time * v[2]
         off = self.ref[:2] - frame.pos[:2]
         dist = np.hypot(*off)
-        if dist > cfg.max_stride / 2:
-            self.ref[:2] = frame.pos[:2] + off * (cfg.max_stride / 2) / dist
+        if dist > cfg.ref_slack:
+            self.ref[:2] = frame.pos[:2] + off * cfg.ref_slack / dist
         dyaw = (self.ref[2] - frame_yaw(frame) + np.pi) % (2 * np.pi) - np.pi
         self.ref[2] = frame_yaw(frame) + np.clip(dyaw, -0.35, 0.35)
         # In a steady crawl the leg about to swing sits 3/8 of a stride behind its nominal

@@ -43,7 +43,7 @@ def test_margin_and_reach_on_flat():
 def test_reference_stays_with_the_stance_and_moves():
     g, m, outs = _walk()
     f = feet_frame(g.footholds)
-    assert np.hypot(*(g.ref[:2] - f.pos[:2])) <= g.cfg.max_stride / 2 + 1e-9
+    assert np.hypot(*(g.ref[:2] - f.pos[:2])) <= g.cfg.ref_slack + 1e-9
     assert f.pos[0] - 0.1 > 0.4 * 0.06 * 17.0          # walked forward
     assert abs(f.pos[1] - 0.305) < 0.02                # and straight
 
