@@ -31,7 +31,6 @@ import dataclasses
 import math
 import os
 import re
-import socket
 import struct
 import subprocess
 import sys
@@ -40,6 +39,7 @@ import time
 from pathlib import Path
 
 from common import mit_protocol as mit
+from common.bus import free_udp_port
 from common.terrain import find_shared_terrain
 
 COURSE = "flat,rocks1,logs1,steps1"
@@ -47,11 +47,6 @@ REAL_COURSE = "real:B,real:C,real:D,real:W"
 REPO = Path(__file__).resolve().parents[1]
 CMD_PERIOD = 0.01          # s of sim time between command rounds (the driver's 100 Hz)
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def standing_commands(table, q):

@@ -24,6 +24,14 @@ def lcm_url(url: str | None = None) -> str:
     return url or os.environ.get("LCM_DEFAULT_URL") or DEFAULT_URL
 
 
+def free_udp_port() -> int:
+    """A UDP port nobody uses now on loopback: private LCM, CAN and MAVLink ports for a run."""
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 def now_utime() -> int:
     """Wall-clock microseconds, the time stamp on the wire."""
     return time.time_ns() // 1000

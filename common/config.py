@@ -92,6 +92,19 @@ _BUS_KEYS = {"interface", "channel", "port", "bitrate"}
 _TOP_KEYS = {"firmware", "defaults", "bus", "joint"}
 
 
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (rates, time-outs, durations)."""
+    import argparse
+    import math
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return v
+
+
 def read_toml(path, what: str) -> dict:
     """A TOML file as a dict; a ConfigError naming the file and `what` it should have been."""
     path = Path(path)

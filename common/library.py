@@ -148,8 +148,8 @@ class Library:
             start_q=np.array([s.start_q for s in steps]).reshape(-1, 12),
             t=cat("t", ()), q=cat("q", (12,)), body_pos=cat("body_pos", (3,)),
             body_quat=cat("body_quat", (4,)), stance=cat("stance", (4,)).astype(bool),
-            origin=np.array([s.origin for s in steps], dtype="U16"),
-            source_library=np.array([s.source_library for s in steps], dtype="U256"),
+            origin=np.array([s.origin for s in steps], dtype=str).reshape(-1),
+            source_library=np.array([s.source_library for s in steps], dtype=str).reshape(-1),
             source_step=np.array([s.source_step for s in steps], dtype=np.int64),
             match_score=np.array([s.match_score for s in steps], dtype=float),
         )

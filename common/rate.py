@@ -38,7 +38,7 @@ class TimingStats:
 
 
 class RateLoop:
-    def __init__(self, rate_hz: float, window: int = 20000, late_threshold: float | None = None,
+    def __init__(self, rate_hz: float, window: int = 3000, late_threshold: float | None = None,
                  clock=time.monotonic, sleep=time.sleep, spin: float = 0.0002):
         if rate_hz <= 0:
             raise ValueError(f"rate must be positive, got {rate_hz}")

@@ -233,7 +233,6 @@ class HeightMap:
                     name=np.array(self.name),
                     meta=np.array(meta_json),
                 )
-            os.chmod(tmp, 0o644)  # data files are for everyone to read, not mkstemp's 0600
         log.info("wrote terrain %s (%s, %d x %d)", path, self.name, self.x.size, self.y.size)
         return path
 

@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from common.bus import Bus, Latest, now_utime
+from common.config import positive_float
 from common.errors import TrajlibError
 from common.frames import Pose, quat_normalize
 from common.rate import RateLoop
@@ -50,13 +51,13 @@ def parse_args(argv):
     ap.add_argument("--terrain-dir", default=None, help="folder of the real LittleDog boards")
     ap.add_argument("--no-autostand", action="store_true",
                     help="stay limp until an EXECUTOR_COMMAND 'stand' (or 'walk') arrives")
-    ap.add_argument("--rate", type=float, default=100.0, help="tick rate, Hz (default 100)")
-    ap.add_argument("--stale-ms", type=float, default=50.0,
+    ap.add_argument("--rate", type=positive_float, default=100.0, help="tick rate, Hz (default 100)")
+    ap.add_argument("--stale-ms", type=positive_float, default=50.0,
                     help="BODY_POSE or JOINT_STATE older than this: hold (default 50)")
-    ap.add_argument("--damp-ms", type=float, default=300.0,
+    ap.add_argument("--damp-ms", type=positive_float, default=300.0,
                     help="... stale this long: damp (default 300)")
-    ap.add_argument("--status-rate", type=float, default=20.0, help="EXECUTOR_STATUS rate, Hz")
-    ap.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
+    ap.add_argument("--status-rate", type=positive_float, default=20.0, help="EXECUTOR_STATUS rate, Hz")
+    ap.add_argument("--duration", type=positive_float, default=None, help="exit after this many seconds")
     return ap.parse_args(argv)
 
 
@@ -81,6 +82,7 @@ class Shell:
         self.loop = RateLoop(args.rate)
         self.seq = 0
         self.notes = 0                   # ticks whose command the safety post-check changed
+        self._stats, self._stats_tick = None, 0
         self._last_note_log = -1e9
 
     def _on_estop(self, msg, _ch):
@@ -135,7 +137,10 @@ class Shell:
         self.bus.publish("JOINT_COMMAND", m)
 
     def _publish_status(self, out, inp):
-        s = self.loop.stats()
+        # The percentiles cost a few milliseconds: once a second, not in every status tick.
+        if self._stats is None or self.loop.ticks - self._stats_tick >= self.args.rate:
+            self._stats, self._stats_tick = self.loop.stats(), self.loop.ticks
+        s = self._stats
         m = executor_status_t()
         m.utime = now_utime()
         m.mode = out.mode

@@ -193,6 +193,8 @@ class ExecutorCore:
             return self._finish(cmd, stance, body_target, feet_target)
 
         # State is fresh from here on.
+        if self._stale_since is not None:
+            self._spline_t0 += inp.t - self._stale_since   # a rise resumes where it stopped
         self._stale_since = None
         if self.mode == HOLD:
             self.mode, self._resume = self._resume or STAND, None

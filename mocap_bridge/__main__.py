@@ -215,13 +215,15 @@ def build_config(args) -> MocapConfig:
             src[key] = value
     cfg.source = src
     if args.rate is not None or args.max_missed is not None:
-        from dataclasses import replace
+        from .estimator import EstimatorConfig
         kw = {}
         if args.rate is not None:
             kw["rate_hz"] = args.rate
         if args.max_missed is not None:
             kw["max_missed"] = args.max_missed
-        cfg.estimator = replace(cfg.estimator, **kw)
+        # Through the same checks as the configuration file's [estimator] table.
+        from dataclasses import asdict
+        cfg.estimator = EstimatorConfig.from_dict({**asdict(cfg.estimator), **kw}, "command line")
     return cfg
 
 

@@ -86,6 +86,9 @@ def _load_library(path) -> Library:
 def cmd_transfer(args) -> int:
     from .transfer import CandidateSpec, transfer
 
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise PlannerError(f"--out {out}: a library file must end in .npz")
     libs = [_load_library(p) for p in args.library]
     src_specs = args.source_terrain or []
     if len(src_specs) not in (0, 1, len(libs)):
@@ -93,9 +96,6 @@ def cmd_transfer(args) -> int:
     terrain = load_terrain(args.terrain, terrain_dir=args.terrain_dir)
     basis = PCABasis.load(args.basis)
     spec = CandidateSpec(args.xy_step, float(np.radians(args.yaw_step)), float(np.radians(args.yaw_limit)))
-    out = Path(args.out)
-    if out.suffix != ".npz":
-        raise PlannerError(f"--out {out}: a library file must end in .npz")
     steps, reports = [], []
     for k, (path, lib) in enumerate(zip(args.library, libs)):
         spec_k = src_specs[k] if len(src_specs) == len(libs) else src_specs[0] if src_specs else lib.terrain
@@ -227,7 +227,7 @@ def main(argv=None) -> int:
         return int(args.run(args) or 0)
     except TrajlibError as e:
         print(f"{PROG} {args.command}: error: {e}", file=sys.stderr)
-        return 1
+        return 2
 
 
 if __name__ == "__main__":

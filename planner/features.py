@@ -21,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -214,7 +213,6 @@ class PCABasis:
                                     components=self.components, mean=self.mean,
                                     explained_variance=self.explained_variance,
                                     total_variance=np.array(self.total_variance))
-            os.chmod(tmp, 0o644)
         log.info("wrote PCA basis %s (%d components, %.1f %% of the variance)",
                  path, self.k, 100 * self.explained_fraction)
         return path

@@ -144,9 +144,10 @@ class DriverProcess:
                 if t - self._last_send_error_log > 5.0:
                     self._last_send_error_log = t
                     log.warning("CAN send to %s (id %d) failed: %s", f.bus, f.can_id, e)
-        self.core.on_sent(sent)
-        if errors:
-            self.core.on_can_error(errors)
+        with self.lock:
+            self.core.on_sent(sent)
+            if errors:
+                self.core.on_can_error(errors)
 
     def _receive(self, bus, names):
         name = names[0]   # frames on a shared wire are attributed to its first bus name
@@ -202,7 +203,7 @@ class DriverProcess:
         missing = [core.acts[i].name for i in range(len(core.acts)) if not core.enabled[i]]
         if missing:
             text = (f"no reply to enter-motor-mode from {len(missing)} actuator(s): {', '.join(missing)} "
-                    f"(CAN ids {[core.acts[i].can_id for i in range(12) if not core.enabled[i]]})")
+                    f"(CAN ids {[core.acts[i].can_id for i in range(len(core.acts)) if not core.enabled[i]]})")
             if self.args.require_all:
                 raise DriverError(text + "; check power and wiring, or run without --require-all")
             log.error("%s; running without them (FAULT_DISABLED) and retrying", text)

@@ -8,7 +8,6 @@ publishes JOINT_COMMAND. Nothing here is used by the driver itself.
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +17,7 @@ from pathlib import Path
 import can
 
 from common.bus import Bus, now_utime
+from common.bus import free_udp_port  # noqa: F401  (the tests import it from here)
 from common.config import load_actuators
 from common.model import MODE_PD, standing_pose
 from lcmtypes import driver_status_t, joint_command_t, joint_state_t, sim_state_t
@@ -53,11 +53,6 @@ def start_driver(lcm_url, can_port, *extra, log_path=None, rt_priority=20):
     return spawn(["-m", "robot_driver", "--can-interface", "udp_multicast", "--can-port", str(can_port),
                   "--rt-priority", str(rt_priority), *map(str, extra)], lcm_url, log_path)
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_sim(lcm_url, can_port, *extra, log_path=None, mavlink_port=None):

@@ -1,19 +1,14 @@
 """Shared fixtures: each test that talks over a transport gets its own port."""
 
 import os
-import socket
 from pathlib import Path
 
 import pytest
+from common.bus import free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_TERRAIN = REPO.parent / "shared" / "terrain" / "littledog"
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -122,3 +122,18 @@ def test_transformed_moves_feet_and_body_rigidly():
     np.testing.assert_array_equal(m.q, s.q)
     assert m.origin == "transferred" and s.origin == "recorded"
     assert s.swing_legs() and len(s.swing_legs()) == 1
+
+
+def test_saved_files_are_readable_and_keep_long_names(tmp_path, library):
+    import os
+    umask = os.umask(0o022)
+    try:
+        library.steps[0].source_library = "L" * 600          # longer than any fixed-width field
+        path = library.save(tmp_path / "lib.npz")
+        assert path.stat().st_mode & 0o777 == 0o644          # not mkstemp's 0600
+        os.chmod(path, 0o640)
+        library.save(path)                                    # rewriting keeps the file's mode
+        assert path.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(umask)
+    assert Library.load(path).steps[0].source_library == "L" * 600

@@ -280,18 +280,18 @@ def test_cli_bad_files_give_clear_errors(tmp_path, capsys):
     bogus = tmp_path / "bogus.npz"
     project_board("rocks1").save(bogus)                 # a terrain, not a library
     rc = planner_main(["transfer", "--library", str(bogus), "--terrain", "rocks1", "--out", str(tmp_path / "o.npz")])
-    assert rc == 1
+    assert rc == 2
     assert "no header; not a trajlib library file" in capsys.readouterr().err
     src = tmp_path / "src.npz"
     synthetic.standing_library(project_board("rocks1"), [(0.3, 0.3, 0.0)], terrain_spec="rocks1").save(src)
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"junk")
     rc = planner_main(["transfer", "--library", str(src), "--terrain", str(junk), "--out", str(tmp_path / "o.npz")])
-    assert rc == 1
+    assert rc == 2
     assert "cannot read .npz" in capsys.readouterr().err
     rc = planner_main(["transfer", "--library", str(src), "--terrain", "rocks1", "--out", str(tmp_path / "o.npz"),
                        "--basis", str(junk)])
-    assert rc == 1
+    assert rc == 2
     assert "not a readable PCA basis" in capsys.readouterr().err
 
 

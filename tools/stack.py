@@ -12,13 +12,12 @@ from __future__ import annotations
 import io
 import os
 import signal
-import socket
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.bus import Bus, Latest, now_utime
+from common.bus import Bus, Latest, free_udp_port, now_utime
 from common.config import CONFIG_DIR
 from lcmtypes import estop_t, executor_status_t
 
@@ -27,11 +26,6 @@ from .teleop import TeleopCommand, command_at, publish
 
 SIM_LAUNCH = CONFIG_DIR / "sim.toml"
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -46,7 +40,7 @@ class StackRun:
 class Stack:
     def __init__(self, course: str, log: Path, terrain_dir: str | None = None,
                  launch_file: Path = SIM_LAUNCH, extra_env: dict | None = None):
-        self.ports = dict(LCM_PORT=free_port(), CAN_PORT=free_port(), MAV_PORT=free_port())
+        self.ports = dict(LCM_PORT=free_udp_port(), CAN_PORT=free_udp_port(), MAV_PORT=free_udp_port())
         env = {k: str(v) for k, v in self.ports.items()}
         env.update(COURSE=course, LOG=str(Path(log).resolve()))
         if terrain_dir:

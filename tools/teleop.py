@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from common.bus import Bus, now_utime
+from common.config import positive_float
 from common.errors import ConfigError, TrajlibError
 from lcmtypes import estop_t, executor_command_t, teleop_t
 
@@ -130,7 +131,7 @@ def main(argv=None) -> int:
     src.add_argument("--release", action="store_true", help="send ESTOP stop=false (reset) and exit")
     src.add_argument("--command", choices=("stand", "walk", "limp", "reset"),
                      help="send one EXECUTOR_COMMAND and exit")
-    ap.add_argument("--rate", type=float, default=20.0, help="TELEOP rate, Hz (default 20)")
+    ap.add_argument("--rate", type=positive_float, default=20.0, help="TELEOP rate, Hz (default 20)")
     ap.add_argument("--delay", type=float, default=0.0, help="seconds to wait before the script starts")
     ap.add_argument("--max-v", type=float, default=0.08, help="joystick full-stick speed, m/s")
     args = ap.parse_args(argv)
