@@ -40,7 +40,8 @@ _TRI_WEIGHTS = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 3) for b i
 
 @dataclass(frozen=True)
 class GaitConfig:
-    shift_time: float = 0.33
+    shift_time: float = 0.33          # shortest body shift
+    shift_speed: float = 0.2          # m/s mean: longer shifts take longer
     swing_time: float = 0.32
     settle_time: float = 0.10
     max_stride: float = 0.13          # longest step a leg takes, m
@@ -50,6 +51,8 @@ class GaitConfig:
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
     ref_slack: float = 0.065          # reference stance at most this far ahead of the real one, m
+    place_weight: float = 0.3        # body placement: cost of 5 cm from the nominal place, against
+                                      # the knee load (fraction of the peak torque)
     max_shift: float = 0.06           # body moves at most about this far in one shift, m
     abort_margin: float = 0.005       # swing aborted (foot put down) when the measured centre
     abort_tilt: float = 0.12          # of mass gets this close to the edge, or the body tilts
@@ -328,8 +331,10 @@ class CrawlGait:
         else:
             cands = region
         here = self.footholds[:, :2].mean(axis=0)
-        cands = np.vstack([cands, [project_to_polygon(here + a * (xy - here), region) if region.shape[0] >= 3
-                                   else region[0] for a in (0.5, 0.0)]])
+        now = self.body.pos[:2] + com
+        # Also the places nearest to where the body is: the shortest shifts that are stable.
+        cands = np.vstack([cands, [project_to_polygon(p, region) if region.shape[0] >= 3 else region[0]
+                                   for p in (here + 0.5 * (xy - here), here, now, now + 0.5 * (xy - now))]])
         stance = np.zeros(4, bool)
         stance[list(stance_legs)] = True
         touchdown = feet_after.copy()                 # where the swing foot is aimed, pressing in
@@ -343,7 +348,7 @@ class CrawlGait:
             tau = gravity_torques(q, body, stance, self.model, com_xy=p)
             load = np.max(np.abs(tau) / self.model.effort)
             # Long shifts drag the stance feet and launch the body: they cost too.
-            cost = load + 0.05 * np.hypot(*(p - xy)) / 0.05 + \
+            cost = load + cfg.place_weight * np.hypot(*(p - xy)) / 0.05 + \
                 max(0.0, np.hypot(*(p - self.body.pos[:2])) - cfg.max_shift) / 0.01
             if cost < best_cost:
                 best, best_cost = body, cost
@@ -383,7 +388,9 @@ class CrawlGait:
         tops = [terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
                 for k in (-1, 0, 1)]
         z_clear = max(max(tops) + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
-        self._step = dict(leg=leg, t0=t, start=start, target=target, z_clear=z_clear,
+        # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
+        t_shift = max(self.cfg.shift_time, np.hypot(*(body_to.pos[:2] - self.body.pos[:2])) / self.cfg.shift_speed)
+        self._step = dict(leg=leg, t0=t, t_shift=t_shift, start=start, target=target, z_clear=z_clear,
                           body_from=self.body, body_to=body_to, stance=stance)
 
     # -------------------------------------------------------- output
@@ -418,8 +425,9 @@ class CrawlGait:
         self.body = st["body_to"]
         phase = "settle"
         done = False
-        if tau < cfg.shift_time:
-            self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(tau / cfg.shift_time)))
+        t_shift = st["t_shift"]
+        if tau < t_shift:
+            self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(tau / t_shift)))
             phase = "shift"
         elif "t_abort" in st:
             # Aborted swing: lower the foot straight down over 0.1 s, then settle as usual.
@@ -428,8 +436,8 @@ class CrawlGait:
             feet[leg] = st["abort_from"] + a * (down - st["abort_from"])
             stance[leg] = a >= 1.0
             done = tau - st["t_abort"] >= 0.1 + cfg.settle_time
-        elif tau < cfg.shift_time + cfg.swing_time:
-            p = self._swing_point(st, (tau - cfg.shift_time) / cfg.swing_time)
+        elif tau < t_shift + cfg.swing_time:
+            p = self._swing_point(st, (tau - t_shift) / cfg.swing_time)
             if self._tipping(st):
                 # The centre of mass is leaving the support triangle: put the foot down where
                 # it is, straight below, and carry on from four feet (the next step re-plans).
@@ -442,7 +450,7 @@ class CrawlGait:
             phase = "swing"
         else:
             feet[leg] = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
-            done = tau >= cfg.step_time
+            done = tau >= t_shift + cfg.swing_time + cfg.settle_time
         if done:
             self.footholds[leg] = st["target"]
             self.steps_done += 1
