@@ -105,6 +105,19 @@ def positive_float(text: str) -> float:
     return v
 
 
+def parse_hostport(text: str, what: str, default_host: str | None = None,
+                   allow_zero_port: bool = False) -> tuple[str, int]:
+    """'HOST:PORT' -> (host, port); ConfigError naming `what` when it is not one.
+
+    An empty host takes `default_host` (an error when None); port 0 ("any free port") only
+    where the caller can bind to it."""
+    host, sep, port = str(text).rpartition(":")
+    lo = 0 if allow_zero_port else 1
+    if not sep or not port.isdigit() or not lo <= int(port) < 65536 or not (host or default_host):
+        raise ConfigError(f"{what} {text!r}: expected HOST:PORT")
+    return host or default_host, int(port)
+
+
 def read_toml(path, what: str) -> dict:
     """A TOML file as a dict; a ConfigError naming the file and `what` it should have been."""
     path = Path(path)

@@ -80,11 +80,10 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
-def parse_hostport(text: str, allow_remote: bool):
-    host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
-        raise TrajlibError(f"--mavlink-out {text!r}: expected HOST:PORT")
-    host = host or "127.0.0.1"
+def mavlink_destination(text: str, allow_remote: bool):
+    """Where ATT_POS_MOCAP goes: resolved, and on this machine unless allow_remote."""
+    from common.config import parse_hostport
+    host, port = parse_hostport(text, "--mavlink-out", default_host="127.0.0.1")
     try:
         addr = socket.gethostbyname(host)
     except OSError as e:
@@ -92,7 +91,7 @@ def parse_hostport(text: str, allow_remote: bool):
     if not ipaddress.ip_address(addr).is_loopback and not allow_remote:
         raise TrajlibError(f"--mavlink-out {text!r} is not a loopback address; traffic stays on this "
                            "machine unless --allow-remote is given")
-    return addr, int(port)
+    return addr, port
 
 
 def build(args):
@@ -116,7 +115,7 @@ def build(args):
         cfg = cfg.replace("start", hold=False)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise TrajlibError(f"--duration must be positive, got {args.duration}")
-    host, port = parse_hostport(args.mavlink_out or f"{cfg.mocap.host}:{cfg.mocap.port}",
+    host, port = mavlink_destination(args.mavlink_out or f"{cfg.mocap.host}:{cfg.mocap.port}",
                                 args.allow_remote)
     table = load_actuators(args.actuators) if args.actuators else load_actuators()
     table = table.with_bus(args.can_interface, args.can_channel, args.can_port)

@@ -224,3 +224,16 @@ def test_mavlink_decode_counts_bad_input():
     assert src.stats.malformed == 3 and src.stats.ignored == 1
     v = src.decode_datagram(mav.vision_position_estimate_encode(7, 1, 2, 3, 0.1, 0.2, 0.3).pack(mav))
     assert np.allclose(v[0].quat, quat_from_rpy(0.1, 0.2, 0.3), atol=1e-7) and v[0].frame == "ned"
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=3, max_size=3), st.lists(st.floats(-3.2, 3.2), min_size=3, max_size=3),
+       st.lists(st.floats(-3, 3), min_size=3, max_size=3), st.floats(-3.2, 3.2))
+def test_estimator_conversion_is_mocapframe_ned_to_world(pos, rpy, cal_pos, cal_yaw):
+    # The estimator's scalar fast path and common.frames must never drift apart.
+    cal = Pose.from_xyz_yaw(*cal_pos, cal_yaw)
+    ned = Pose(np.array(pos), quat_from_rpy(*rpy))
+    a = Estimator(cal).to_world(ned.pos, ned.quat, frame="ned")
+    b = MocapFrame(cal).ned_to_world(ned)
+    np.testing.assert_allclose(a.pos, b.pos, atol=1e-9)
+    assert min(np.abs(a.quat - b.quat).max(), np.abs(a.quat + b.quat).max()) < 1e-9

@@ -22,6 +22,7 @@ os.environ.setdefault("MAVLINK20", "1")   # before pymavlink: DESIGN.md, Motion 
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from common.config import parse_hostport  # noqa: E402
 from common.errors import ConfigError  # noqa: E402
 from common.frames import quat_from_rpy  # noqa: E402
 
@@ -30,13 +31,6 @@ from . import PoseSource, SourceError, SourceFrame  # noqa: E402
 DEFAULT_LISTEN = "127.0.0.1:14551"
 MESSAGES = ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE")
 _KEYS = {"type", "listen", "system_id", "component_id", "messages", "body", "frame"}
-
-
-def parse_hostport(text: str, what: str = "listen") -> tuple[str, int]:
-    host, sep, port = str(text).rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
-        raise ConfigError(f"mavlink {what} address must be HOST:PORT, got {text!r}")
-    return host, int(port)
 
 
 class MavlinkSource(PoseSource):
@@ -49,7 +43,8 @@ class MavlinkSource(PoseSource):
         if unknown:
             raise ConfigError(f"[source] for mavlink: unknown key(s) {sorted(unknown)}; "
                               f"allowed: {sorted(_KEYS - {'type'})}")
-        self.host, self.port = parse_hostport(cfg.get("listen", DEFAULT_LISTEN))
+        self.host, self.port = parse_hostport(cfg.get("listen", DEFAULT_LISTEN), "mavlink listen address",
+                                              allow_zero_port=True)
         self.system_id = int(cfg.get("system_id", 1))
         self.component_id = int(cfg.get("component_id", 0))
         self.messages = tuple(cfg.get("messages", MESSAGES))
