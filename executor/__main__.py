@@ -26,7 +26,7 @@ from common.frames import Pose, quat_normalize
 from common.rate import RateLoop
 from common.logs import setup_logging
 from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_t,
-                      joint_command_t, joint_state_t, teleop_t)
+                      joint_state_t, teleop_t)
 
 from .core import MODE_NAMES, ExecutorConfig, ExecutorCore, TickInput
 from .safety import SafetyConfig
@@ -127,14 +127,8 @@ class Shell:
         return inp
 
     def _publish_command(self, cmd):
-        m = joint_command_t()
-        m.utime = now_utime()
-        m.seq = self.seq
+        self.bus.publish("JOINT_COMMAND", cmd.to_lcm(now_utime(), self.seq))
         self.seq += 1
-        m.mode = int(cmd.mode)
-        m.q_des, m.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
-        m.kp, m.kd, m.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
-        self.bus.publish("JOINT_COMMAND", m)
 
     def _publish_status(self, out, inp):
         # The percentiles cost a few milliseconds: once a second, not in every status tick.

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.frames import Pose, quat_to_rpy
-from lcmtypes import joint_command_t
 
 from .core import ESTOP, ExecutorConfig, ExecutorCore, TickInput
 
@@ -89,14 +88,8 @@ class Harness:
                 self._pose = est
 
     def _command_msg(self, cmd, now):
-        m = joint_command_t()
-        m.utime = int(round(now * 1e6))
-        m.seq = self._seq
         self._seq += 1
-        m.mode = int(cmd.mode)
-        m.q_des, m.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
-        m.kp, m.kd, m.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
-        return m
+        return cmd.to_lcm(int(round(now * 1e6)), self._seq - 1)
 
     # -- running -------------------------------------------------------------------
 

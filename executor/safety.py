@@ -71,6 +71,15 @@ class JointCommand:
         z = np.zeros(12)
         return JointCommand(MODE_LIMP, z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
 
+    def to_lcm(self, utime: int, seq: int):
+        """The JOINT_COMMAND message (lcmtypes.joint_command_t) of this command."""
+        from lcmtypes import joint_command_t
+        m = joint_command_t()
+        m.utime, m.seq, m.mode = int(utime), int(seq), int(self.mode)
+        m.q_des, m.qd_des = self.q_des.tolist(), self.qd_des.tolist()
+        m.kp, m.kd, m.tau_ff = self.kp.tolist(), self.kd.tolist(), self.tau_ff.tolist()
+        return m
+
     @staticmethod
     def damping(kd: float) -> "JointCommand":
         c = JointCommand.zero()
