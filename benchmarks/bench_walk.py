@@ -60,6 +60,70 @@ def stack_row(spec, terrain_dir, seconds):
     return s
 
 
+# Robustness: the crawl's outcome on rough boards changes with small changes of where it
+# starts and how fast it is driven, so one run says little. The matrix drives each setting
+# over several courses, start offsets (y, m; None: the course's centre line) and speeds.
+MATRIX_REAL = [("flat,real:B,real:C", None, 0.06), ("flat,real:B,real:C", 0.25, 0.06),
+               ("flat,real:B,real:C", 0.27, 0.06), ("flat,real:B,real:C", 0.30, 0.07),
+               ("flat,real:B,real:C", 0.32, 0.06), ("flat,real:B,real:C", 0.34, 0.06),
+               ("flat,real:B,real:C", 0.36, 0.065), ("flat,real:B,real:C", None, 0.05),
+               ("flat,real:B,real:C", None, 0.08), ("flat,real:C,real:B", None, 0.06),
+               ("flat,real:E,real:A", None, 0.06), ("flat,real:Y,real:Z", None, 0.06),
+               ("flat,real:D,real:W", None, 0.06)]
+MATRIX_OWN = [("flat,rocks1,logs1,steps1", None, 0.06), ("flat,rocks2", None, 0.06),
+              ("flat,rocks1,rocks2", None, 0.06), ("flat,logs1,steps1", None, 0.06),
+              ("flat,flat,flat,flat", 0.28, 0.06)]
+
+
+def _matrix_run(job):
+    from executor.core import ExecutorConfig
+    from executor.gait import GaitConfig
+    from executor.harness import Harness
+    gait, (spec, y0, vx), terrain_dir, duration = job
+    h = Harness(spec, start=(0.25, y0, 0.0), terrain_dir=terrain_dir,
+                executor=ExecutorConfig(gait=GaitConfig(**gait)))
+    r = h.run([(0.0, 0.0, 0.0, 0.0), (3.0, vx, 0.0, 0.0)], duration)
+    return r.distance, r.fell, r.speed
+
+
+def parse_gait(text: str) -> dict:
+    """'stance_x=0.06,max_stride=0.13' -> GaitConfig overrides (numbers)."""
+    from executor.gait import GaitConfig
+    out = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, _, value = item.partition("=")
+        if key not in GaitConfig.__dataclass_fields__ or not value:
+            raise SystemExit(f"trajlib bench walk: --compare {item!r}: not KEY=NUMBER of GaitConfig")
+        out[key] = float(value)
+    return out
+
+
+def matrix(settings: list[tuple[str, dict]], include_real: bool, duration: float):
+    from concurrent.futures import ProcessPoolExecutor
+    runs = (MATRIX_REAL if include_real and SHARED.is_dir() else []) + MATRIX_OWN
+    tdir = str(SHARED) if SHARED.is_dir() else None
+    jobs = [(gait, run, tdir, duration) for _, gait in settings for run in runs]
+    with ProcessPoolExecutor(os.cpu_count() or 1) as ex:
+        results = list(ex.map(_matrix_run, jobs))
+    names = [name for name, _ in settings]
+    print(f"\nrobustness matrix, {duration:.0f} s simulated per run: distance m (F: fell), speed cm/s")
+    hdr = f"{'course':<26}{'y0':>6}{'vx':>6}" + "".join(f"{n:>22}" for n in names)
+    print(hdr)
+    print("-" * len(hdr))
+    n = len(runs)
+    for i, (spec, y0, vx) in enumerate(runs):
+        cells = ""
+        for k in range(len(settings)):
+            d, fell, v = results[k * n + i]
+            cells += f"{d:>12.2f}{'F' if fell else ' '}{100 * v:>9.1f}"
+        print(f"{spec:<26}{'-' if y0 is None else f'{y0:.2f}':>6}{vx:>6.3f}{cells}")
+    print("-" * len(hdr))
+    falls = "".join(f"{sum(results[k * n + i][1] for i in range(n)):>13} of {n:<6}" for k in range(len(settings)))
+    speed = "".join(f"{100 * np.mean([results[k * n + i][2] for i in range(n)]):>22.1f}" for k in range(len(settings)))
+    print(f"{'falls':<38}{falls}")
+    print(f"{'mean speed cm/s':<38}{speed}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="trajlib bench walk", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per course")
@@ -67,7 +131,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-real", action="store_true", help="skip the real LittleDog boards")
     ap.add_argument("--stack", action="store_true", help="also run the real process stack in real time")
     ap.add_argument("--stack-seconds", type=float, default=30.0)
+    ap.add_argument("--matrix", action="store_true",
+                    help="robustness matrix: courses x start offsets x speeds, falls counted")
+    ap.add_argument("--compare", metavar="KEY=V,...", action="append", default=[],
+                    help="with --matrix: also these GaitConfig overrides, side by side (repeatable)")
     args = ap.parse_args(argv)
+    settings = [("defaults", {})] + [(c, parse_gait(c)) for c in args.compare]
     import logging
     logging.getLogger("sim_bridge").setLevel(logging.WARNING)
     print(f"load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
@@ -83,6 +152,8 @@ def main(argv=None) -> int:
               flush=True)
         if r.fell:
             print(f"{'':<26}  fell: {r.reason}")
+    if args.matrix:
+        matrix(settings, not args.no_real, 90.0)
     if args.stack:
         print(f"\nprocess stack (config/sim.toml), real time, {args.stack_seconds:.0f} s walking")
         hdr = (f"{'course':<26}{'dist m':>8}{'cm/s':>7}{'fell':>6}{'ticks':>7}{'late':>6}"

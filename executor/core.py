@@ -160,6 +160,12 @@ class ExecutorCore:
             self._estop_latched = False
             if self.mode == ESTOP:
                 self.mode, self.reason = LIMP, "e-stop reset"
+        if inp.request == "limp":
+            # Always honoured, even during an e-stop or stale state: the robot stays limp
+            # (no autostand) once it may move again. A stand request in those states is not
+            # kept: standing after an e-stop takes a new command.
+            self._autostand_blocked = True
+            self._last_pd = None
         if inp.estop:
             self._estop_latched = True
         verdict = pre_check(self.cfg.safety, inp.joint_age, inp.pose_age, inp.pose_valid,
@@ -177,6 +183,8 @@ class ExecutorCore:
             if self._stale_since is None:
                 self._stale_since = inp.t
             action = stale_action(self.cfg.safety, inp.t - self._stale_since)
+            if inp.request == "limp":
+                self.mode = LIMP
             if self.mode in (LIMP, DAMP):
                 pass                                   # nothing to hold
             elif action == "hold" and self._last_pd is not None:
@@ -189,7 +197,7 @@ class ExecutorCore:
                 self.mode = DAMP
             if self.mode == DAMP:
                 cmd = JointCommand.damping(self.cfg.safety.damp_kd)
-            self.reason = verdict.reason
+            self.reason = verdict.reason if self.mode != LIMP else f"limp; {verdict.reason}"
             return self._finish(cmd, stance, body_target, feet_target)
 
         # State is fresh from here on.
@@ -203,8 +211,6 @@ class ExecutorCore:
             self._begin_stand(inp)                     # stand up again from wherever we are
         if inp.request == "limp":
             self.mode, self.reason = LIMP, "limp requested"
-            self._autostand_blocked = True
-            self._last_pd = None
             return self._finish(cmd, stance, body_target, feet_target)
         if inp.request in ("stand", "walk"):
             self._autostand_blocked = False

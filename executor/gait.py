@@ -41,11 +41,12 @@ _TRI_WEIGHTS = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 3) for b i
 @dataclass(frozen=True)
 class GaitConfig:
     shift_time: float = 0.33          # shortest body shift
-    shift_speed: float = 0.2          # m/s mean: longer shifts take longer
+    shift_speed: float = 0.15         # m/s mean: longer shifts take longer
     swing_time: float = 0.32
     settle_time: float = 0.10
-    max_stride: float = 0.13          # longest step a leg takes, m
+    max_stride: float = 0.11          # longest step a leg takes, m
     max_turn: float = 0.25            # largest yaw change per cycle, rad
+    max_body_yaw: float = 0.15        # body heading at most this far from the feet's, rad
     clearance: float = 0.035          # swing foot above the highest terrain on its path, m
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
@@ -59,11 +60,13 @@ class GaitConfig:
                                       # this far (rad) from its target
     com_offset: tuple = (0.0, 0.0)    # centre of mass from the body origin (x, y), body frame
     # Nominal feet at (+-stance_x, +-stance_y, -body_height) in the body frame. The knee
-    # (0.61 N m peak) is the weak joint: feet inboard of the hips keep the shin near
-    # vertical, so that a leg carrying half the weight needs about 0.4 N m at the knee;
-    # a little lower than standing (0.135) so that the legs reach 0.13 m strides.
+    # (1.02 N m peak) is the weak joint: feet a little inboard of the hips keep the shin
+    # steep; 8 cm rather than 6 cm fore and aft gives support triangles long enough for a
+    # 3 cm margin on both sides of the diagonal the body crosses twice a cycle (over the
+    # rough-course matrix of docs/executor.md: 5 falls in 18 runs, against 13 with 6 cm and
+    # 0.13 m strides). A little lower than standing (0.135) for reach.
     body_height: float = 0.125
-    stance_x: float = 0.06
+    stance_x: float = 0.08
     stance_y: float = 0.085
     foothold: FootholdWeights = field(default_factory=FootholdWeights)
 
@@ -118,7 +121,12 @@ def inset_polygon(poly, margin):
             return None
         out.append(np.linalg.solve(A, [c1, c2]))
     out = np.array(out)
-    # Collapsed (margin beyond the inradius): orientation flips.
+    # Collapsed (margin beyond the inradius): the offset lines still meet, in a polygon that
+    # is turned inside out (or, past twice the inradius, point-reflected with its area
+    # positive again); either way its corners lie outside some of the offset lines.
+    for nrm, c in lines:
+        if np.any(out @ nrm < c - 1e-9):
+            return None
     area = 0.5 * np.sum(out[:, 0] * np.roll(out[:, 1], -1) - np.roll(out[:, 0], -1) * out[:, 1])
     return out if area > 1e-10 else None
 
@@ -304,7 +312,11 @@ class CrawlGait:
     def _body_target(self, stance_legs, feet_after) -> Pose:
         cfg = self.cfg
         frame = feet_frame(feet_after)
+        # Heading from the reference (the commanded one), not from the feet: the front and
+        # rear feet are only about 16 cm apart, so a foothold moved 1 cm sideways to a better
+        # cell turns the feet's frame by 0.06 rad, and a body that followed it would wander.
         yaw = frame_yaw(frame)
+        yaw += float(np.clip((self.ref[2] - yaw + np.pi) % (2 * np.pi) - np.pi, -cfg.max_body_yaw, cfg.max_body_yaw))
         tri = ccw(self.footholds[list(stance_legs), :2])
         region = inset_polygon(tri, cfg.margin)
         c, s = np.cos(yaw), np.sin(yaw)
@@ -323,7 +335,7 @@ class CrawlGait:
         z = feet_after[:, 2].mean() + self.body_height
         quat = quat_from_rpy(0.0, pitch, yaw)
         # Candidates over the support region; each must keep all four feet (the swing one at
-        # lift-off and at touch-down) within reach. The knee (0.61 N m) is the joint that
+        # lift-off and at touch-down) within reach. The knee (1.02 N m) is the joint that
         # gives out first, so the best candidate is the one that asks least of the knees
         # while the leg swings, with a small pull towards the nominal place.
         if region.shape[0] >= 3:

@@ -239,8 +239,15 @@ class Shell:
         self.mav = MavlinkEncoder(self.cfg.mocap.system_id, self.cfg.mocap.component_id)
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.buses = {}
+        self.threads = []
         for name, bc in core.actuators.table.buses.items():
-            self.buses[name] = bc.open()
+            try:
+                self.buses[name] = bc.open()
+            except Exception:
+                # Nothing half-open is left behind: the buses opened so far, the MAVLink
+                # socket and LCM are closed before the error (which names the bus) goes up.
+                self.close()
+                raise
         fast = {name: FastUdpMulticast.probe(name, bus) for name, bus in self.buses.items()}
         if os.environ.get("TRAJLIB_SIM_CAN_THREADS") or not all(fast.values()):
             fast = {}          # python-can recv in a thread per bus, frames through a queue

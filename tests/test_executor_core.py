@@ -189,3 +189,32 @@ def test_gravity_feed_forward_carries_the_weight():
     J = pinocchio_model().foot_jacobians(q)
     for leg in range(4):
         np.testing.assert_allclose(tau[3 * leg:3 * leg + 3], -J[leg][:, 3 * leg:3 * leg + 3].T @ [0, 0, f[leg]], atol=1e-9)
+
+
+def test_limp_request_while_estopped_or_stale_is_kept():
+    # During an e-stop: the e-stop holds (damping); after the reset the robot stays limp.
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    out = core.tick(robot.input(t, estop=True, estop_reason="operator"))
+    out = core.tick(robot.input(t + DT, estop=True, request="limp"))
+    assert out.mode == ESTOP and out.command.mode == MODE_DAMP
+    out = core.tick(robot.input(t + 2 * DT, request="reset"))
+    out, t = run(core, robot, t + 3 * DT, 1.0)
+    assert out.mode == LIMP and out.command.mode == MODE_LIMP
+    # While the pose is stale: limp at once (no hold), and no standing up when it is back.
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    out = core.tick(robot.input(t, pose_age=0.08, request="limp"))
+    assert out.mode == LIMP and out.command.mode == MODE_LIMP
+    out, t = run(core, robot, t + DT, 1.0)
+    assert out.mode == LIMP
+    # A stand request during an e-stop is not kept: after the reset, autostand decides.
+    core = ExecutorCore(ExecutorConfig(autostand=False))
+    robot = PerfectRobot(standing_pose() * 0.3)
+    out, t = run(core, robot, 0.0, 0.2)
+    core.tick(robot.input(t, estop=True))
+    core.tick(robot.input(t + DT, estop=True, request="stand"))
+    core.tick(robot.input(t + 2 * DT, request="reset"))
+    out, t = run(core, robot, t + 3 * DT, 0.5)
+    assert out.mode == LIMP

@@ -301,3 +301,28 @@ def test_sigterm_is_prompt_under_a_can_flood(lcm_url, can_port, speed):
     assert rc == 0, out
     assert took < 8.0, (took, out)
     assert "sim stopped" in out
+
+
+def test_a_bus_that_fails_to_open_leaves_nothing_open(lcm_url, can_port, monkeypatch):
+    """The second of two CAN buses cannot open: a clear error naming it, and the first bus
+    (and the shell's other sockets) closed, not left behind."""
+    import types
+
+    from common.errors import TrajlibError
+    from sim_bridge.__main__ import Shell
+    from sim_bridge.core import SimCore
+    core = SimCore.build("flat")
+    opened = []
+    real_open = BusConfig.open
+
+    def spy(self):
+        bus = real_open(self)
+        opened.append(bus)
+        return bus
+    monkeypatch.setattr(BusConfig, "open", spy)
+    buses = {"main": BusConfig("main", port=can_port),
+             "aux": BusConfig("aux", interface="socketcan", channel="nosuchcan0")}
+    core.actuators = types.SimpleNamespace(table=types.SimpleNamespace(buses=buses))
+    with pytest.raises(TrajlibError, match="CAN bus 'aux'.*channel nosuchcan0"):
+        Shell(core, ("127.0.0.1", free_udp_port()))
+    assert len(opened) == 1 and opened[0]._is_shutdown

@@ -40,9 +40,11 @@ def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path):
     assert run.exit_code == 0, run.output[-3000:]
     ev = read_log(run.log)
     s = summarise(ev, load_terrain(course))
-    assert not s.fell, (s.max_tilt, s.min_height, run.output[-2000:])
+    # The mode changes and their reasons (an e-stop says why) come first in every message.
+    assert "estop" not in s.modes, (s.transitions, run.output[-3000:])
+    assert not s.fell, (s.transitions, s.max_tilt, s.min_height, run.output[-2000:])
     assert s.max_tilt < 0.5 and s.min_height > 0.06
-    assert s.distance >= 1.2, (s.distance, s.speed, s.modes)
+    assert s.distance >= 1.2, (s.distance, s.speed, s.transitions)
     # Timing is reported by the executor (the figures themselves are the benchmark's).
     t = s.timing
     assert t["ticks"] > 3000

@@ -19,11 +19,11 @@ def test_walks_1_2_m_on_flat_ground():
     assert r.speed >= 0.03, r.speed       # the benchmark prints the figure; this bounds a regression
 
 
-@pytest.mark.xfail(reason="issue 6 is open: the crawl falls on rough boards (rocks, and with "
-                          "some settings logs and steps) after 0.2-1.05 m (trajlib bench walk); "
-                          "kept so that a fix shows as XPASS", strict=False)
 def test_walks_1_2_m_over_rock_boards(maybe_shared_terrain):
+    # One run of a setting that still falls in about one run in four over the robustness
+    # matrix (trajlib bench walk --matrix): this bounds a regression from the default start.
     course = "flat,real:B,real:C" if maybe_shared_terrain else "flat,rocks1,rocks2"
     h = Harness(course, terrain_dir=maybe_shared_terrain)
     r = h.run(SCRIPT, 60.0)
     assert not r.fell and r.distance >= 1.2, (r.distance, r.reason)
+    assert r.max_tilt < 0.5 and r.min_height > 0.06

@@ -58,6 +58,7 @@ class WalkSummary:
     body: np.ndarray = field(default=None, repr=False)     # (n, 3)
     feet: np.ndarray = field(default=None, repr=False)     # (n, 4, 3)
     step_feet: np.ndarray = field(default=None, repr=False)  # (k, 4, 3): all four feet down
+    transitions: list = field(default_factory=list)  # (s from the log's start, mode, reason)
 
 
 def summarise(events: dict, terrain=None, walk_mode: int = 2) -> WalkSummary:
@@ -77,6 +78,11 @@ def summarise(events: dict, terrain=None, walk_mode: int = 2) -> WalkSummary:
         tilt = np.array([np.max(np.abs(quat_to_rpy(m.quat)[:2])) for _, m in poses])
         contact = np.ones((len(poses), 4), bool)
     modes = defaultdict(float)
+    transitions, last = [], None
+    for ts, m in status:
+        if (m.mode_name, m.reason) != last:
+            transitions.append((round((ts - status[0][0]) * 1e-6, 2), m.mode_name, m.reason))
+            last = (m.mode_name, m.reason)
     walk_t = np.array([e[0] * 1e-6 for e in status if e[1].mode == walk_mode])
     for (ta, a), (tb, _) in zip(status, status[1:]):
         modes[a.mode_name] += (tb - ta) * 1e-6
@@ -98,10 +104,14 @@ def summarise(events: dict, terrain=None, walk_mode: int = 2) -> WalkSummary:
     # Stances with all four feet down, once per step (the paper's crosses in Fig. 7).
     down = contact.all(axis=1) if len(contact) else np.zeros(0, bool)
     starts = np.flatnonzero(down[1:] & ~down[:-1]) + 1 if len(down) > 1 else np.zeros(0, int)
-    fell = bool(sel.any() and (np.max(tilt[sel]) > 0.5 or np.min(height[sel]) < 0.06))
+    # A fall that the executor caught (a tilt e-stop) ends the walk before the tilt shows in
+    # the walking window: it counts too.
+    tilt_estop = any(mode == "estop" and reason.startswith("tilt") for _, mode, reason in transitions)
+    fell = bool(sel.any() and (np.max(tilt[sel]) > 0.5 or np.min(height[sel]) < 0.06)) or tilt_estop
     return WalkSummary(
         duration=float(t[-1] - t[0]) if len(t) else 0.0, walk_time=walk_time, distance=distance,
         speed=distance / walk_time if walk_time > 0 else 0.0,
         max_tilt=float(np.max(tilt[sel])) if sel.any() else 0.0,
         min_height=float(np.min(height[sel])) if sel.any() else 0.0, fell=fell, modes=dict(modes),
-        timing=timing, body=body, feet=feet, step_feet=feet[starts] if len(feet) else feet)
+        timing=timing, body=body, feet=feet, step_feet=feet[starts] if len(feet) else feet,
+        transitions=transitions)
