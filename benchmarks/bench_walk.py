@@ -105,9 +105,10 @@ def matrix(settings: list[tuple[str, dict]], include_real: bool, duration: float
     jobs = [(gait, run, tdir, duration) for _, gait in settings for run in runs]
     with ProcessPoolExecutor(os.cpu_count() or 1) as ex:
         results = list(ex.map(_matrix_run, jobs))
-    names = [name for name, _ in settings]
     print(f"\nrobustness matrix, {duration:.0f} s simulated per run: distance m (F: fell), speed cm/s")
-    hdr = f"{'course':<26}{'y0':>6}{'vx':>6}" + "".join(f"{n:>22}" for n in names)
+    for k, (name, _) in enumerate(settings):
+        print(f"  [{k + 1}] {name}")
+    hdr = f"{'course':<26}{'y0':>6}{'vx':>6}" + "".join(f"{f'[{k + 1}] m':>13}{'cm/s':>9}" for k in range(len(settings)))
     print(hdr)
     print("-" * len(hdr))
     n = len(runs)
@@ -116,12 +117,12 @@ def matrix(settings: list[tuple[str, dict]], include_real: bool, duration: float
         for k in range(len(settings)):
             d, fell, v = results[k * n + i]
             cells += f"{d:>12.2f}{'F' if fell else ' '}{100 * v:>9.1f}"
-        print(f"{spec:<26}{'-' if y0 is None else f'{y0:.2f}':>6}{vx:>6.3f}{cells}")
+        print(f"{spec:<26}{'-' if y0 is None else f'{y0:.2f}':>6}{vx:>6.2f}{cells}")
     print("-" * len(hdr))
-    falls = "".join(f"{sum(results[k * n + i][1] for i in range(n)):>13} of {n:<6}" for k in range(len(settings)))
-    speed = "".join(f"{100 * np.mean([results[k * n + i][2] for i in range(n)]):>22.1f}" for k in range(len(settings)))
+    falls = "".join(f"{f'{sum(results[k * n + i][1] for i in range(n))} of {n}':>13}{'':>9}" for k in range(len(settings)))
+    speed = "".join(f"{'':>13}{100 * np.mean([results[k * n + i][2] for i in range(n)]):>9.1f}" for k in range(len(settings)))
     print(f"{'falls':<38}{falls}")
-    print(f"{'mean speed cm/s':<38}{speed}")
+    print(f"{'mean speed':<38}{speed}")
 
 
 def main(argv=None) -> int:
@@ -160,7 +161,10 @@ def main(argv=None) -> int:
                f"{'err p50':>9}{'err p99':>9}{'err max':>9}{'cmp p99':>9}{'cmp max':>9}")
         print(hdr)
         print("-" * len(hdr))
-        for spec, tdir in courses(not args.no_real)[:2]:
+        real = not args.no_real and SHARED.is_dir()
+        # A flat board after the rough ones: the stack does not stop at the end of the map.
+        rough = ("flat,real:B,real:C,flat", str(SHARED)) if real else ("flat,rocks1,rocks2,flat", None)
+        for spec, tdir in [("flat,flat,flat,flat", None), rough]:
             s = stack_row(spec, tdir, args.stack_seconds)
             t = s.timing
             print(f"{spec:<26}{s.distance:>8.3f}{100 * s.speed:>7.2f}{'yes' if s.fell else 'no':>6}"

@@ -63,8 +63,8 @@ class GaitConfig:
     # (1.02 N m peak) is the weak joint: feet a little inboard of the hips keep the shin
     # steep; 8 cm rather than 6 cm fore and aft gives support triangles long enough for a
     # 3 cm margin on both sides of the diagonal the body crosses twice a cycle (over the
-    # rough-course matrix of docs/executor.md: 5 falls in 18 runs, against 13 with 6 cm and
-    # 0.13 m strides). A little lower than standing (0.135) for reach.
+    # rough-course matrix of docs/executor.md: 5 falls in 18 runs, against 17 with 6 cm,
+    # 0.13 m strides and 0.2 m/s shifts). A little lower than standing (0.135) for reach.
     body_height: float = 0.125
     stance_x: float = 0.08
     stance_y: float = 0.085
