@@ -42,6 +42,7 @@ _TRI_WEIGHTS = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 3) for b i
 class GaitConfig:
     shift_time: float = 0.33          # shortest body shift
     shift_speed: float = 0.15         # m/s mean: longer shifts take longer
+    shift_zmp: float = 0.01           # m: peak zero-moment-point excursion of a shift (0: off)
     swing_time: float = 0.32
     settle_time: float = 0.10
     max_stride: float = 0.11          # longest step a leg takes, m
@@ -63,8 +64,9 @@ class GaitConfig:
     # (1.02 N m peak) is the weak joint: feet a little inboard of the hips keep the shin
     # steep; 8 cm rather than 6 cm fore and aft gives support triangles long enough for a
     # 3 cm margin on both sides of the diagonal the body crosses twice a cycle (over the
-    # rough-course matrix of docs/executor.md: 5 falls in 18 runs, against 17 with 6 cm,
-    # 0.13 m strides and 0.2 m/s shifts). A little lower than standing (0.135) for reach.
+    # rough-course matrix of docs/executor.md, with the ZMP bound on the shifts: 3 falls in
+    # 18 runs, against 17 with 6 cm, 0.13 m strides and 0.2 m/s shifts). A little lower than
+    # standing (0.135) for reach.
     body_height: float = 0.125
     stance_x: float = 0.08
     stance_y: float = 0.085
@@ -401,7 +403,13 @@ class CrawlGait:
                 for k in (-1, 0, 1)]
         z_clear = max(max(tops) + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
-        t_shift = max(self.cfg.shift_time, np.hypot(*(body_to.pos[:2] - self.body.pos[:2])) / self.cfg.shift_speed)
+        # And the body's acceleration moves the zero-moment point away from the centre of
+        # mass by a h / g: a minimum-jerk shift of d in T peaks at 5.77 d / T^2, so T is long
+        # enough to keep that within shift_zmp of the static place (the margin is static).
+        d = float(np.hypot(*(body_to.pos[:2] - self.body.pos[:2])))
+        h = max(float(body_to.pos[2] - np.mean(self.footholds[:, 2])), 0.05)
+        t_zmp = np.sqrt(5.77 * d * h / (9.81 * self.cfg.shift_zmp)) if self.cfg.shift_zmp > 0 else 0.0
+        t_shift = max(self.cfg.shift_time, d / self.cfg.shift_speed, t_zmp)
         self._step = dict(leg=leg, t0=t, t_shift=t_shift, start=start, target=target, z_clear=z_clear,
                           body_from=self.body, body_to=body_to, stance=stance)
 

@@ -35,7 +35,7 @@ def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path):
     # Flat course here; rough boards are in tests/test_walk.py (in-process, repeatable).
     course = FLAT
     stack = Stack(course, tmp_path / "run.lcmlog")
-    run = stack.run(walk_script(48.0))           # about 1.6 m at the crawl's 3.3 cm/s
+    run = stack.run(walk_script(55.0))           # about 1.6 m at the crawl's 2.9 cm/s
     assert run.stood_after is not None, run.output[-3000:]
     assert run.exit_code == 0, run.output[-3000:]
     ev = read_log(run.log)
