@@ -29,9 +29,12 @@ def courses(include_real: bool):
     return out
 
 
-def harness_row(spec, terrain_dir, vx, duration):
+def harness_row(spec, terrain_dir, vx, duration, start_y=None, gait=None):
+    from executor.core import ExecutorConfig
+    from executor.gait import GaitConfig
     from executor.harness import Harness
-    h = Harness(spec, terrain_dir=terrain_dir)
+    h = Harness(spec, start=(0.25, start_y, 0.0), terrain_dir=terrain_dir,
+                executor=ExecutorConfig(gait=GaitConfig(**(gait or {}))))
     times = []
     orig = h.core.tick
 
@@ -76,13 +79,8 @@ MATRIX_OWN = [("flat,rocks1,logs1,steps1", None, 0.06), ("flat,rocks2", None, 0.
 
 
 def _matrix_run(job):
-    from executor.core import ExecutorConfig
-    from executor.gait import GaitConfig
-    from executor.harness import Harness
     gait, (spec, y0, vx), terrain_dir, duration = job
-    h = Harness(spec, start=(0.25, y0, 0.0), terrain_dir=terrain_dir,
-                executor=ExecutorConfig(gait=GaitConfig(**gait)))
-    r = h.run([(0.0, 0.0, 0.0, 0.0), (3.0, vx, 0.0, 0.0)], duration)
+    r, _, _ = harness_row(spec, terrain_dir, vx, duration, start_y=y0, gait=gait)
     return r.distance, r.fell, r.speed
 
 
@@ -117,7 +115,7 @@ def matrix(settings: list[tuple[str, dict]], include_real: bool, duration: float
         for k in range(len(settings)):
             d, fell, v = results[k * n + i]
             cells += f"{d:>12.2f}{'F' if fell else ' '}{100 * v:>9.1f}"
-        print(f"{spec:<26}{'-' if y0 is None else f'{y0:.2f}':>6}{vx:>6.2f}{cells}")
+        print(f"{spec:<26}{'-' if y0 is None else f'{y0:.2f}':>6}{vx:>6.3g}{cells}")
     print("-" * len(hdr))
     falls = "".join(f"{f'{sum(results[k * n + i][1] for i in range(n))} of {n}':>13}{'':>9}" for k in range(len(settings)))
     speed = "".join(f"{'':>13}{100 * np.mean([results[k * n + i][2] for i in range(n)]):>9.1f}" for k in range(len(settings)))

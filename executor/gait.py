@@ -178,7 +178,7 @@ def stability_margin(p, feet_xy):
 
 def _lerp_pose(a: Pose, b: Pose, s: float) -> Pose:
     ra, rb = quat_to_rpy(a.quat), quat_to_rpy(b.quat)
-    d = (rb - ra + np.pi) % (2 * np.pi) - np.pi
+    d = wrap_angle(rb - ra)
     r = ra + s * d
     return Pose(a.pos + s * (b.pos - a.pos), quat_from_rpy(*r))
 
@@ -283,7 +283,7 @@ class CrawlGait:
         dist = np.hypot(*off)
         if dist > cfg.ref_slack:
             self.ref[:2] = frame.pos[:2] + off * cfg.ref_slack / dist
-        dyaw = (self.ref[2] - frame_yaw(frame) + np.pi) % (2 * np.pi) - np.pi
+        dyaw = wrap_angle(self.ref[2] - frame_yaw(frame))
         self.ref[2] = frame_yaw(frame) + np.clip(dyaw, -0.35, 0.35)
         # In a steady crawl the leg about to swing sits 3/8 of a stride behind its nominal
         # place and lands 5/8 ahead; the reference is the stance centroid at a step's start,
@@ -318,7 +318,7 @@ class CrawlGait:
         # rear feet are only about 16 cm apart, so a foothold moved 1 cm sideways to a better
         # cell turns the feet's frame by 0.06 rad, and a body that followed it would wander.
         yaw = frame_yaw(frame)
-        yaw += float(np.clip((self.ref[2] - yaw + np.pi) % (2 * np.pi) - np.pi, -cfg.max_body_yaw, cfg.max_body_yaw))
+        yaw += float(np.clip(wrap_angle(self.ref[2] - yaw), -cfg.max_body_yaw, cfg.max_body_yaw))
         tri = ccw(self.footholds[list(stance_legs), :2])
         region = inset_polygon(tri, cfg.margin)
         c, s = np.cos(yaw), np.sin(yaw)
@@ -495,6 +495,11 @@ class CrawlGait:
                 self.ik_failures += 1
                 q[3 * i:3 * i + 3] = _ik_towards(i, local[i], self.model)
         return q
+
+
+def wrap_angle(a):
+    """Angle(s) into [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def frame_yaw(p: Pose) -> float:

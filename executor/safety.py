@@ -16,6 +16,9 @@ from common.frames import quat_to_rpy
 from common.model import MODE_DAMP, MODE_LIMP, MODE_PD, load_model
 
 
+TILT_REASON = "tilt"     # how the reason of a tilt e-stop begins (log readers look for it)
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
     stale_after: float = 0.050      # BODY_POSE or JOINT_STATE older than this: hold
@@ -40,7 +43,7 @@ def pre_check(cfg: SafetyConfig, joint_age: float, pose_age: float, pose_valid: 
     if quat is not None and pose_valid and pose_age <= cfg.stale_after:
         roll, pitch, _ = quat_to_rpy(quat)
         if abs(roll) > cfg.max_tilt or abs(pitch) > cfg.max_tilt:
-            return Verdict("estop", f"tilt: roll {roll:.2f}, pitch {pitch:.2f} rad beyond {cfg.max_tilt}")
+            return Verdict("estop", f"{TILT_REASON}: roll {roll:.2f}, pitch {pitch:.2f} rad beyond {cfg.max_tilt}")
     stale = []
     if joint_age > cfg.stale_after:
         stale.append(f"JOINT_STATE {joint_age * 1e3:.0f} ms old")

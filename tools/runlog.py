@@ -14,6 +14,7 @@ import numpy as np
 
 import lcmtypes
 from common.frames import quat_to_rpy
+from executor.safety import TILT_REASON
 
 TYPES = {
     "SIM_STATE": lcmtypes.sim_state_t, "BODY_POSE": lcmtypes.body_pose_t,
@@ -106,7 +107,7 @@ def summarise(events: dict, terrain=None, walk_mode: int = 2) -> WalkSummary:
     starts = np.flatnonzero(down[1:] & ~down[:-1]) + 1 if len(down) > 1 else np.zeros(0, int)
     # A fall that the executor caught (a tilt e-stop) ends the walk before the tilt shows in
     # the walking window: it counts too.
-    tilt_estop = any(mode == "estop" and reason.startswith("tilt") for _, mode, reason in transitions)
+    tilt_estop = any(mode == "estop" and reason.startswith(TILT_REASON) for _, mode, reason in transitions)
     fell = bool(sel.any() and (np.max(tilt[sel]) > 0.5 or np.min(height[sel]) < 0.06)) or tilt_estop
     return WalkSummary(
         duration=float(t[-1] - t[0]) if len(t) else 0.0, walk_time=walk_time, distance=distance,
