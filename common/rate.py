@@ -60,7 +60,7 @@ class RateLoop:
             self._compute.append(now - self._tick_start)
         missed = 0
         if self._deadline is None:
-            self._deadline = now
+            self._deadline = start = now          # the first start is the grid's origin
         else:
             self._deadline += self.period
             if now > self._deadline + self.period:
@@ -72,7 +72,7 @@ class RateLoop:
                 self._sleep(remaining - self.spin)
             while self.clock() < self._deadline:   # short spin: sleep alone wakes late
                 pass
-        start = self.clock()
+            start = self.clock()
         err = start - self._deadline
         self._errors.append(err)
         if err > self.late_threshold or missed:
