@@ -29,12 +29,12 @@ def courses(include_real: bool):
     return out
 
 
-def harness_row(spec, terrain_dir, vx, duration, start_y=None, gait=None):
+def harness_row(spec, terrain_dir, vx, duration, start_y=None, gait=None, latency=None):
     from executor.core import ExecutorConfig
     from executor.gait import GaitConfig
     from executor.harness import Harness
     h = Harness(spec, start=(0.25, start_y, 0.0), terrain_dir=terrain_dir,
-                executor=ExecutorConfig(gait=GaitConfig(**(gait or {}))))
+                executor=ExecutorConfig(gait=GaitConfig(**(gait or {}))), latency=latency)
     times = []
     orig = h.core.tick
 
@@ -79,21 +79,32 @@ MATRIX_OWN = [("flat,rocks1,logs1,steps1", None, 0.06), ("flat,rocks2", None, 0.
 
 
 def _matrix_run(job):
-    gait, (spec, y0, vx), terrain_dir, duration = job
-    r, _, _ = harness_row(spec, terrain_dir, vx, duration, start_y=y0, gait=gait)
+    (gait, latency), (spec, y0, vx), terrain_dir, duration = job
+    r, _, _ = harness_row(spec, terrain_dir, vx, duration, start_y=y0, gait=gait, latency=latency)
     return r.distance, r.fell, r.speed
 
 
-def parse_gait(text: str) -> dict:
-    """'stance_x=0.06,max_stride=0.13' -> GaitConfig overrides (numbers)."""
+def parse_setting(text: str, latency=None) -> tuple[dict, object]:
+    """'stance_x=0.06,max_stride=0.13' -> (GaitConfig overrides, Latency or None). The keys
+    pose_s and command_s set the harness's latency (executor/harness.py Latency); `latency`
+    is the one to start from."""
+    import dataclasses
     from executor.gait import GaitConfig
-    out = {}
+    from executor.harness import Latency
+    gait, lat = {}, {}
     for item in filter(None, (t.strip() for t in text.split(","))):
         key, _, value = item.partition("=")
-        if key not in GaitConfig.__dataclass_fields__ or not value:
-            raise SystemExit(f"trajlib bench walk: --compare {item!r}: not KEY=NUMBER of GaitConfig")
-        out[key] = float(value)
-    return out
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if number is None or key not in GaitConfig.__dataclass_fields__ and key not in Latency.__dataclass_fields__:
+            raise SystemExit(f"trajlib bench walk: --compare {item!r}: not KEY=NUMBER of GaitConfig "
+                             f"or of the harness latency (pose_s, command_s)")
+        (gait if key in GaitConfig.__dataclass_fields__ else lat)[key] = number
+    if lat:
+        latency = dataclasses.replace(latency or Latency(), **lat)
+    return gait, latency
 
 
 def matrix(settings: list[tuple[str, dict]], include_real: bool, duration: float):
@@ -133,9 +144,15 @@ def main(argv=None) -> int:
     ap.add_argument("--matrix", action="store_true",
                     help="robustness matrix: courses x start offsets x speeds, falls counted")
     ap.add_argument("--compare", metavar="KEY=V,...", action="append", default=[],
-                    help="with --matrix: also these GaitConfig overrides, side by side (repeatable)")
+                    help="with --matrix: also these GaitConfig (or latency) overrides, side by side (repeatable)")
+    ap.add_argument("--latency", action="store_true",
+                    help="with --matrix: the in-process loop with the real stack's delays "
+                         "(executor.harness.STACK_LATENCY)")
     args = ap.parse_args(argv)
-    settings = [("defaults", {})] + [(c, parse_gait(c)) for c in args.compare]
+    from executor.harness import STACK_LATENCY
+    base = STACK_LATENCY if args.latency else None
+    settings = [("defaults" + (" with the stack's latency" if base else ""), ({}, base))] + \
+        [(c, parse_setting(c, base)) for c in args.compare]
     import logging
     logging.getLogger("sim_bridge").setLevel(logging.WARNING)
     print(f"load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")

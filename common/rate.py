@@ -8,6 +8,8 @@ catch-up ticks, which on a robot would replay stale commands back to back.
 
 from __future__ import annotations
 
+import logging
+import os
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -94,3 +96,20 @@ class RateLoop:
             pct(self._errors, 50), pct(self._errors, 99), max(self._errors, default=0.0),
             pct(self._compute, 50), pct(self._compute, 99), max(self._compute, default=0.0),
         )
+
+
+def set_realtime(priority: int, log: logging.Logger | None = None) -> bool:
+    """Run this process under SCHED_FIFO at `priority` (1..99; root or CAP_SYS_NICE), as a
+    robot PC runs its control processes, so that other load cannot delay a tick. Threads
+    started afterwards inherit it. 0 leaves normal scheduling. Refused: a warning, and the
+    process runs on with normal scheduling (a stack without the privilege still works)."""
+    log = log or logging.getLogger("rate")
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(priority, 99)))
+    except (OSError, AttributeError) as e:
+        log.warning("cannot use SCHED_FIFO priority %d (%s): running with normal scheduling", priority, e)
+        return False
+    log.info("scheduling: SCHED_FIFO priority %d", min(priority, 99))
+    return True

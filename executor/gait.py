@@ -311,7 +311,7 @@ class CrawlGait:
         c, s = np.cos(yaw), np.sin(yaw)
         return np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1], rel[2]])
 
-    def _body_target(self, stance_legs, feet_after) -> Pose:
+    def _body_target(self, stance_legs, feet_after, swing_apex=()) -> Pose:
         cfg = self.cfg
         frame = feet_frame(feet_after)
         # Heading from the reference (the commanded one), not from the feet: the front and
@@ -353,6 +353,7 @@ class CrawlGait:
         stance[list(stance_legs)] = True
         touchdown = feet_after.copy()                 # where the swing foot is aimed, pressing in
         touchdown[~stance, 2] -= cfg.touchdown_depth
+        swing_leg = int(np.flatnonzero(~stance)[0]) if (~stance).any() else -1
         best, best_cost = None, np.inf
         for p in cands:
             body = Pose(np.array([p[0] - com[0], p[1] - com[1], z]), quat)
@@ -364,13 +365,25 @@ class CrawlGait:
             # Long shifts drag the stance feet and launch the body: they cost too.
             cost = load + cfg.place_weight * np.hypot(*(p - xy)) / 0.05 + \
                 max(0.0, np.hypot(*(p - self.body.pos[:2])) - cfg.max_shift) / 0.01
+            # The swing foot at its highest, over the start and over the foothold: out of
+            # reach there (the hip roll at its limit, mostly) it cannot follow its path.
+            apex_ok = swing_leg < 0 or all(self._reachable(swing_leg, body, a) for a in swing_apex)
+            if not apex_ok:
+                cost += 10.0
             if cost < best_cost:
                 best, best_cost = body, cost
-            if best is body and load < 0.6:
+            if best is body and load < 0.6 and apex_ok:
                 break          # the nominal place (tried first) asks little enough: keep it
         if best is not None:
             return best
         return Pose(np.array([xy[0] - com[0], xy[1] - com[1], z]), quat)
+
+    def _reachable(self, leg: int, body: Pose, foot_world) -> bool:
+        try:
+            leg_ik(leg, body.apply_inverse(np.asarray(foot_world, float)[None])[0], self.model)
+            return True
+        except Exception:
+            return False
 
     def _ik_or_none(self, body: Pose, feet):
         local = body.apply_inverse(feet)
@@ -392,7 +405,6 @@ class CrawlGait:
         stance = [i for i in range(4) if i != leg]
         after = self.footholds.copy()
         after[leg] = target
-        body_to = self._body_target(stance, after)
         start = self.footholds[leg].copy()
         # Highest terrain under the straight path (and 1.5 cm either side), plus clearance.
         s = np.linspace(0.0, 1.0, 25)
@@ -402,6 +414,7 @@ class CrawlGait:
         tops = [terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
                 for k in (-1, 0, 1)]
         z_clear = max(max(tops) + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
+        body_to = self._body_target(stance, after, [(start[0], start[1], z_clear), (target[0], target[1], z_clear)])
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
         # And the body's acceleration moves the zero-moment point away from the centre of
         # mass by a h / g: a minimum-jerk shift of d in T peaks at 5.77 d / T^2, so T is long
@@ -507,19 +520,30 @@ def frame_yaw(p: Pose) -> float:
 
 
 def _ik_towards(leg, target, model):
-    """IK of the reachable point closest to target on the segment from the hip to it."""
+    """Joint angles for a foot target the leg cannot reach within its limits: the angles
+    closest to it that it can hold, and continuous as the target moves.
+
+    Past a joint limit (the hip roll, mostly, when the swing foot rises beside a body
+    shifted away from it) the angles are clipped to the limit. Out of reach, the foot stops
+    where the hip-foot line leaves the workspace. Never a jump to another pose: a set-point
+    that leaps a few tenths of a radian drives the swing foot into the ground.
+    """
+    target = np.asarray(target, float)
+    i0 = 3 * leg
+    lo, hi = model.q_min[i0:i0 + 3], model.q_max[i0:i0 + 3]
+    try:
+        return np.clip(leg_ik(leg, target, model, check_limits=False), lo, hi)
+    except Exception:
+        pass
     g = model.legs[leg]
-    lo, hi = 0.0, 1.0
-    best = None
+    a, b, best = 0.0, 1.0, None          # fraction of the way from the hip to the target
     for _ in range(20):
-        mid = 0.5 * (lo + hi)
-        p = g.hip + mid * (np.asarray(target) - g.hip)
+        mid = 0.5 * (a + b)
         try:
-            best = leg_ik(leg, p, model)
-            lo = mid
+            best = leg_ik(leg, g.hip + mid * (target - g.hip), model, check_limits=False)
+            a = mid
         except Exception:
-            hi = mid
+            b = mid
     if best is None:
-        best = np.clip(standing_pose()[3 * leg:3 * leg + 3], model.q_min[3 * leg:3 * leg + 3],
-                       model.q_max[3 * leg:3 * leg + 3])
-    return best
+        best = standing_pose()[i0:i0 + 3]
+    return np.clip(best, lo, hi)

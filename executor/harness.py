@@ -21,6 +21,27 @@ from .core import ESTOP, ExecutorConfig, ExecutorCore, TickInput
 TICK = 0.01            # executor period, s
 
 
+@dataclass(frozen=True)
+class Latency:
+    """Delays of the real process stack that the in-process loop leaves out by default.
+
+    pose_s: mocap sample to BODY_POSE (the simulator holds each packet this long; the
+            executor reads at its ticks, so the pose it sees is up to a tick older still);
+    command_s: tick start to the command frames on the bus (compute, LCM, the driver);
+    joint state: with any latency the driver's 200 Hz keep-alive rounds run on their own
+            clock (checked every physics step), so JOINT_STATE is a few ms old at a tick, as
+            it is in the stack.
+    """
+    pose_s: float = 0.0
+    command_s: float = 0.0
+
+
+# Measured in the real-time stack on this 2-core machine (docs/executor.md): compute p50
+# about 1 ms and p99 5 ms, LCM and the driver well under 1 ms; mocap at 100 Hz, so the pose
+# is 0-10 ms old at a tick.
+STACK_LATENCY = Latency(pose_s=0.005, command_s=0.002)
+
+
 @dataclass
 class RunResult:
     terrain: str
@@ -49,12 +70,19 @@ class Harness:
     """SimCore + driver core + mocap estimator + executor core, stepped together."""
 
     def __init__(self, terrain="flat", start=(0.25, None, 0.0), terrain_dir=None,
-                 executor: ExecutorConfig | None = None, sim_config=None):
+                 executor: ExecutorConfig | None = None, sim_config=None,
+                 latency: Latency | None = None):
         from mocap_bridge.config import load_config as load_mocap_config
         from mocap_bridge.estimator import Estimator
         from robot_driver.driver import Driver, DriverConfig
         from sim_bridge.core import SimCore
 
+        from sim_bridge.config import SimConfig, load_sim_config
+        self.latency = latency
+        if latency is not None and latency.pose_s > 0:
+            if not isinstance(sim_config, SimConfig):
+                sim_config = load_sim_config(sim_config) if sim_config else load_sim_config()
+            sim_config = sim_config.replace("mocap", latency_s=sim_config.mocap.latency_s + latency.pose_s)
         self.sim = SimCore.build(terrain, start=start, config=sim_config, terrain_dir=terrain_dir,
                                  record_states=False)
         self.terrain = self.sim.terrain
@@ -107,12 +135,26 @@ class Harness:
                         pose_age=0.0 if pose_fresh and est is not None else np.inf,
                         teleop=teleop, teleop_age=0.0, estop=estop, request=request)
         out = self.core.tick(inp)
-        self._send(d.on_command(self._command_msg(out.command, now), now, int(round(now * 1e6))), now)
         n = int(round(TICK / self.sim.dt))
-        for part in (n // 2, n - n // 2):        # the driver's 200 Hz keep-alive in between
-            self.sim.step(part)
+        if self.latency is None:
+            self._send(d.on_command(self._command_msg(out.command, now), now, int(round(now * 1e6))), now)
+            for part in (n // 2, n - n // 2):        # the driver's 200 Hz keep-alive in between
+                self.sim.step(part)
+                t = self.sim.time
+                self._send(d.tick(t), t)
+            return out
+        # The command reaches the bus command_s after the tick began (the previous one stays
+        # in the actuators until then); the keep-alive rounds keep their own 5 ms clock.
+        delay = min(n, int(round(self.latency.command_s / self.sim.dt)))
+        msg = self._command_msg(out.command, now)
+        for k in range(n + 1):
             t = self.sim.time
-            self._send(d.tick(t), t)
+            if k == delay:
+                self._send(d.on_command(msg, t, int(round(now * 1e6))), t)
+            elif k > 0:
+                self._send(d.tick(t), t)
+            if k < n:
+                self.sim.step(1)
         return out
 
     def run(self, teleop_script, duration: float, stop_margin: float = 0.15) -> RunResult:

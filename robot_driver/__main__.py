@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import select
 import signal
 import sys
@@ -27,6 +26,7 @@ from common.bus import Bus, now_utime
 from common.config import DEFAULT_ACTUATORS, load_actuators
 from common.errors import TrajlibError
 from common.logs import setup_logging
+from common.rate import set_realtime
 from lcmtypes import estop_t, joint_command_t
 
 from .driver import Driver, DriverConfig, describe_faults
@@ -79,17 +79,6 @@ def build_parser() -> argparse.ArgumentParser:
                          "robot PC, so that other load cannot delay the keep-alive; 0 (default): normal")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
     return ap
-
-
-def set_realtime(priority: int) -> None:
-    """SCHED_FIFO for this process (threads started later inherit it); a warning if refused."""
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(priority, 99)))
-        log.info("scheduling: SCHED_FIFO priority %d", min(priority, 99))
-    except (OSError, AttributeError) as e:
-        log.warning("cannot use SCHED_FIFO priority %d (%s): running with normal scheduling", priority, e)
 
 
 class DriverProcess:
@@ -329,7 +318,7 @@ class DriverProcess:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging()
-    set_realtime(args.rt_priority)
+    set_realtime(args.rt_priority, log)
     try:
         proc = DriverProcess(args)
     except (TrajlibError, ValueError) as e:

@@ -61,3 +61,29 @@ def test_statics_match_pinocchio():
         body = Pose(np.array([0.3, 0.2, 0.14]), quat_from_rpy(0.1, -0.1, 0.3))
         tau = gravity_torques(q, body, [True, True, False, True], m)
         assert np.all(np.isfinite(tau)) and abs(tau[6:9]).max() == 0.0
+
+
+def test_unreachable_foot_targets_give_continuous_joint_targets():
+    # A swing foot rising beside a body shifted away from it runs into the hip-roll limit;
+    # the set-points must stay at the limit, not leap to another pose (a leap of 0.5 rad
+    # once drove a swinging foot into the ground and tipped the robot over).
+    from common.kinematics import KinematicsError
+    from executor.gait import _ik_towards
+    m = load_model()
+    leg = 1                                            # front_right
+    g = m.legs[leg]
+    foot0 = np.array([g.hip[0], g.hip[1] - 0.02, g.hip[2] - 0.11])
+    prev, clipped, out_of_reach = None, 0, 0
+    for k in range(2000):                              # 0.2 mm steps outwards, then upwards
+        foot = foot0 + ([0.0, -2e-4 * k, 0.0] if k < 1000 else [0.0, -0.2, 2e-4 * (k - 1000)])
+        try:
+            q = leg_ik(leg, foot, m)
+        except KinematicsError as e:
+            q = _ik_towards(leg, foot, m)
+            clipped += "outside" in str(e)
+            out_of_reach += "out of reach" in str(e)
+        assert np.all(q >= m.q_min[3:6] - 1e-12) and np.all(q <= m.q_max[3:6] + 1e-12)
+        if prev is not None:
+            assert np.abs(q - prev).max() < 0.1, (k, prev, q)     # the knee at full stretch moves fastest
+        prev = q
+    assert clipped > 20 and out_of_reach > 20          # both fallbacks were exercised
