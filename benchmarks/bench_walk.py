@@ -3,6 +3,8 @@
 Part 1 (in-process, simulated time, repeatable): the executor core walks on the simulator
 core through the driver's CAN frames and the mocap estimator (executor/harness.py), on flat
 ground and rough courses; distance, speed, falls, and the core's compute time per tick.
+--matrix: falls and speed over 18 rough-course runs per setting (--compare adds settings,
+--latency adds the real stack's delays to the in-process loop).
 Part 2 (--stack): the real process stack in real time (config/sim.toml); the executor's own
 timing figures from EXECUTOR_STATUS. Goals from the issue: at least 4 cm/s over rough
 boards (Boston Dynamics' example walker; the best team on the real robot: 11.2 cm/s), p99

@@ -31,15 +31,14 @@ def modes_in(events):
     return [m.mode_name for _, m in events.get("EXECUTOR_STATUS", [])]
 
 
-def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path):
-    # Flat course here; rough boards are in tests/test_walk.py (in-process, repeatable).
-    course = FLAT
-    stack = Stack(course, tmp_path / "run.lcmlog")
-    run = stack.run(walk_script(55.0))           # about 1.6 m at the crawl's 2.9 cm/s
+def check_walk(tmp_path, course, terrain_dir=None, seconds=55.0):
+    """Scripted teleop forward in the real-time stack: 1.2 m without falling, timing reported."""
+    stack = Stack(course, tmp_path / "run.lcmlog", terrain_dir=terrain_dir)
+    run = stack.run(walk_script(seconds))         # about 1.6 m at the crawl's 2.8 cm/s
     assert run.stood_after is not None, run.output[-3000:]
     assert run.exit_code == 0, run.output[-3000:]
     ev = read_log(run.log)
-    s = summarise(ev, load_terrain(course))
+    s = summarise(ev, load_terrain(course, terrain_dir))
     # The mode changes and their reasons (an e-stop says why) come first in every message.
     assert "estop" not in s.modes, (s.transitions, run.output[-3000:])
     assert not s.fell, (s.transitions, s.max_tilt, s.min_height, run.output[-2000:])
@@ -51,6 +50,18 @@ def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path):
     assert t["late_ticks"] < 0.1 * t["ticks"], t
     assert t["period_mean_ms"] == pytest.approx(10.0, abs=0.5), t
     print(f"\n{course}: {s.distance:.2f} m at {100 * s.speed:.2f} cm/s; timing {t}")
+
+
+def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path):
+    check_walk(tmp_path, FLAT)
+
+
+def test_scripted_teleop_crosses_rough_boards(tmp_path, maybe_shared_terrain):
+    # Boards B and C of the real LittleDog terrain when they are here, the project's own
+    # rock boards otherwise; a flat board after them, since the stack does not stop at the
+    # end of the map. 1.2 m from the start is well onto the second rough board.
+    course = "flat,real:B,real:C,flat" if maybe_shared_terrain else "flat,rocks1,rocks2,flat"
+    check_walk(tmp_path, course, maybe_shared_terrain)
 
 
 def mode_sequence(ev):

@@ -1,0 +1,44 @@
+"""The in-process harness's latency model (executor/harness.py Latency): the command reaches
+the simulated bus after the configured delay and the pose the executor sees is older."""
+
+import numpy as np
+
+from executor.harness import Harness, Latency
+
+
+def _timings(latency, ticks=30):
+    h = Harness("flat", latency=latency)
+    sent, ages = [], []
+    on_command = h.driver.on_command
+
+    def spy(msg, now, wall_utime):
+        sent.append(now - msg.utime * 1e-6)       # bus time minus the tick's time
+        return on_command(msg, now, wall_utime)
+    h.driver.on_command = spy
+    update = h.estimator.update
+
+    def spy_update(frame):
+        ages.append(frame.stamp_us)
+        return update(frame)
+    h.estimator.update = spy_update
+    newest = []
+    for _ in range(ticks):
+        now = h.sim.time
+        ages.clear()
+        h.tick()
+        if ages:
+            newest.append(now - max(ages) * 1e-6)  # age of the newest pose at the tick
+    return np.array(sent), np.array(newest)
+
+
+def test_no_latency_by_default():
+    sent, age = _timings(None)
+    assert np.allclose(sent, 0.0, atol=1e-9)
+    assert np.allclose(age, 0.0, atol=1e-6)
+
+
+def test_latency_delays_the_command_and_ages_the_pose():
+    sent, age = _timings(Latency(pose_s=0.005, command_s=0.004))
+    assert np.allclose(sent, 0.004, atol=1e-9), sent
+    # Sampled at 100 Hz on the tick grid and held 5 ms: the executor sees it a tick later.
+    assert len(age) > 20 and np.allclose(age, 0.01, atol=1e-6), age
