@@ -4,6 +4,10 @@ Deadlines are t0 + k * period, so errors do not accumulate. A tick that starts m
 `late_threshold` after its deadline counts as late; when the loop falls a whole period
 behind it skips the missed deadlines (counted as overruns) rather than running a burst of
 catch-up ticks, which on a robot would replay stale commands back to back.
+
+Statistics: the percentiles and the mean cover the last `window` ticks; the maxima, the
+late ticks and the overruns cover every tick since the start ("no tick later than 5 ms"
+is a statement about the whole run).
 """
 
 from __future__ import annotations
@@ -54,12 +58,14 @@ class RateLoop:
         self._periods = deque(maxlen=window)
         self._errors = deque(maxlen=window)
         self._compute = deque(maxlen=window)
+        self._err_max = self._compute_max = 0.0
 
     def wait(self) -> float:
         """Block until the next deadline; returns the tick's start time (monotonic)."""
         now = self.clock()
         if self._tick_start is not None:
             self._compute.append(now - self._tick_start)
+            self._compute_max = max(self._compute_max, now - self._tick_start)
         missed = 0
         if self._deadline is None:
             self._deadline = start = now          # the first start is the grid's origin
@@ -77,6 +83,7 @@ class RateLoop:
             start = self.clock()
         err = start - self._deadline
         self._errors.append(err)
+        self._err_max = max(self._err_max, err)
         if err > self.late_threshold or missed:
             self.late_ticks += 1
         if self._last_start is not None:
@@ -93,8 +100,8 @@ class RateLoop:
             self.ticks, self.overruns, self.late_ticks,
             float(np.mean(self._periods)) if self._periods else 0.0,
             pct(self._periods, 50), pct(self._periods, 99),
-            pct(self._errors, 50), pct(self._errors, 99), max(self._errors, default=0.0),
-            pct(self._compute, 50), pct(self._compute, 99), max(self._compute, default=0.0),
+            pct(self._errors, 50), pct(self._errors, 99), self._err_max,
+            pct(self._compute, 50), pct(self._compute, 99), self._compute_max,
         )
 
 

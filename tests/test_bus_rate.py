@@ -60,3 +60,21 @@ def test_rate_loop_counts_overruns_without_catch_up_burst():
     assert fake[0] - start == pytest.approx(0.005, abs=1e-9)   # back on the grid, no burst
     with pytest.raises(ValueError):
         RateLoop(0)
+
+
+def test_rate_loop_maxima_cover_the_whole_run():
+    # Percentiles are over the last `window` ticks; a late tick long before them still
+    # shows in the maxima (the 5 ms goal is about every tick).
+    fake = [0.0]
+    loop = RateLoop(100.0, window=50, clock=lambda: fake[0],
+                    sleep=lambda d: fake.__setitem__(0, fake[0] + d), spin=0.0)
+    loop.wait()
+    fake[0] += 0.0170                                 # one tick computes 17 ms: the next starts 7 ms late
+    loop.wait()
+    for _ in range(200):
+        fake[0] += 0.001
+        loop.wait()
+    s = loop.stats()
+    assert s.period_err_max == pytest.approx(0.007, abs=1e-9)
+    assert s.compute_max == pytest.approx(0.017, abs=1e-9)
+    assert s.period_err_p99 == pytest.approx(0.0, abs=1e-9) and s.late_ticks == 1
