@@ -57,10 +57,10 @@ def test_scripted_teleop_walks_1_2_m_without_falling(tmp_path):
 
 
 def test_scripted_teleop_crosses_rough_boards(tmp_path, maybe_shared_terrain):
-    # Boards B and C of the real LittleDog terrain when they are here, the project's own
-    # rock boards otherwise; a flat board after them, since the stack does not stop at the
-    # end of the map. 1.2 m from the start is well onto the second rough board.
-    course = "flat,real:B,real:C,flat" if maybe_shared_terrain else "flat,rocks1,rocks2,flat"
+    # Boards B and C of the real LittleDog terrain when they are here (a flat board after
+    # them: the stack does not stop at the end of the map), the project's own rocks and logs
+    # otherwise. 1.2 m from the start is well onto the second rough board.
+    course = "flat,real:B,real:C,flat" if maybe_shared_terrain else "flat,rocks1,logs1,steps1"
     check_walk(tmp_path, course, maybe_shared_terrain)
 
 
