@@ -59,6 +59,7 @@ class RateLoop:
         self._errors = deque(maxlen=window)
         self._compute = deque(maxlen=window)
         self._err_max = self._compute_max = 0.0
+        np.percentile(np.zeros(2), 50)     # the first call costs 10 ms (lazy imports): not in a tick
 
     def wait(self) -> float:
         """Block until the next deadline; returns the tick's start time (monotonic)."""

@@ -28,7 +28,7 @@ from common.logs import setup_logging
 from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_t,
                       joint_state_t, teleop_t)
 
-from .core import MODE_NAMES, ExecutorConfig, ExecutorCore, TickInput
+from .core import MODE_NAMES, ExecutorConfig, ExecutorCore, TickInput, warm_up
 from .safety import SafetyConfig
 
 log = logging.getLogger("executor")
@@ -70,8 +70,9 @@ class Shell:
         self.args = args
         terrain = load_terrain(args.terrain, args.terrain_dir)
         safety = SafetyConfig(stale_after=args.stale_ms / 1e3, damp_after=args.damp_ms / 1e3)
-        self.core = ExecutorCore(ExecutorConfig(autostand=not args.no_autostand, safety=safety),
-                                 terrain=terrain)
+        config = ExecutorConfig(autostand=not args.no_autostand, safety=safety)
+        warm_up(config, terrain)
+        self.core = ExecutorCore(config, terrain=terrain)
         self.bus = Bus()
         self.joints = Latest(self.bus, "JOINT_STATE", joint_state_t)
         self.pose = Latest(self.bus, "BODY_POSE", body_pose_t)

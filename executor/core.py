@@ -255,3 +255,22 @@ class ExecutorCore:
         return TickOutput(cmd, self.mode, self.reason, self.gait.steps_done, stance, body_target,
                           feet_target, note)
 
+
+def warm_up(config: ExecutorConfig, terrain=None, ticks: int = 60) -> "ExecutorCore":
+    """Run a throwaway core through standing and one planned step on flat state, so that
+    the first real ticks do not pay for first calls (lazy imports, LAPACK, caches): in the
+    process these cost up to 18 ms in the tick that stood the robot up."""
+    core = ExecutorCore(config, terrain)
+    q = standing_pose()
+    feet = feet_world(q, Pose(np.zeros(3), quat_from_rpy(0.0, 0.0, 0.0)), core.model)
+    x0, y0 = (0.0, 0.0)
+    if terrain is not None:
+        xmin, xmax, ymin, ymax = terrain.extent
+        x0, y0 = xmin + 0.3, 0.5 * (ymin + ymax)
+    z0 = (0.0 if terrain is None else float(terrain.height(x0, y0))) - float(feet[:, 2].mean())
+    body = Pose(np.array([x0, y0, z0]), quat_from_rpy(0.0, 0.0, 0.0))
+    for k in range(ticks):
+        core.tick(TickInput(t=0.01 * k, q=q.copy(), qd=np.zeros(12), joint_age=0.0, body=body,
+                            pose_valid=True, pose_age=0.0, teleop=(0.06, 0.0, 0.0) if k > 2 else None,
+                            teleop_age=0.0))
+    return core

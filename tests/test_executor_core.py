@@ -218,3 +218,12 @@ def test_limp_request_while_estopped_or_stale_is_kept():
     core.tick(robot.input(t + 2 * DT, request="reset"))
     out, t = run(core, robot, t + 3 * DT, 0.5)
     assert out.mode == LIMP
+
+
+def test_warm_up_runs_the_standing_and_step_planning_paths():
+    # The process warms these paths before its first real tick; a warm-up that stopped
+    # short of planning a step would leave the first step's first calls in a 10 ms tick.
+    from common.terrain import load_terrain
+    from executor.core import WALK, ExecutorConfig, warm_up
+    core = warm_up(ExecutorConfig(), load_terrain("flat,rocks1"))
+    assert core.mode == WALK and core.gait._step is not None
