@@ -411,9 +411,9 @@ class CrawlGait:
         path = start[:2] + s[:, None] * (target[:2] - start[:2])
         d = target[:2] - start[:2]
         n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9) * 0.015
-        tops = [terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
-                for k in (-1, 0, 1)]
-        z_clear = max(max(tops) + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
+        k = np.array([-1.0, 0.0, 1.0])[:, None]            # one height query: each costs ~0.3 ms
+        top = terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
+        z_clear = max(top + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
         body_to = self._body_target(stance, after, [(start[0], start[1], z_clear), (target[0], target[1], z_clear)])
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
         # And the body's acceleration moves the zero-moment point away from the centre of
