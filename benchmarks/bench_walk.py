@@ -105,11 +105,15 @@ def parse_setting(text: str, latency=None) -> tuple[dict, object]:
                              f"or of the harness latency (pose_s, command_s)")
         (gait if key in GaitConfig.__dataclass_fields__ else lat)[key] = number
     if lat:
-        latency = dataclasses.replace(latency or Latency(), **lat)
+        try:
+            latency = dataclasses.replace(latency or Latency(), **lat)
+        except ValueError as e:
+            raise SystemExit(f"trajlib bench walk: --compare {text!r}: {e}")
     return gait, latency
 
 
-def matrix(settings: list[tuple[str, dict]], include_real: bool, duration: float):
+def matrix(settings: list[tuple[str, tuple]], include_real: bool, duration: float):
+    """settings: (name, (GaitConfig overrides, Latency or None)) each."""
     from concurrent.futures import ProcessPoolExecutor
     runs = (MATRIX_REAL if include_real and SHARED.is_dir() else []) + MATRIX_OWN
     tdir = str(SHARED) if SHARED.is_dir() else None
@@ -151,6 +155,8 @@ def main(argv=None) -> int:
                     help="with --matrix: the in-process loop with the real stack's delays "
                          "(executor.harness.STACK_LATENCY)")
     args = ap.parse_args(argv)
+    if (args.latency or args.compare) and not args.matrix:
+        ap.error("--latency and --compare go with --matrix")
     from executor.harness import STACK_LATENCY
     base = STACK_LATENCY if args.latency else None
     settings = [("defaults" + (" with the stack's latency" if base else ""), ({}, base))] + \

@@ -260,7 +260,8 @@ def warm_up(config: ExecutorConfig, terrain=None, ticks: int = 60) -> "ExecutorC
     """Run a throwaway core through standing and one planned step on flat state, so that
     the first real ticks do not pay for first calls (lazy imports, LAPACK, caches): in the
     process these cost up to 18 ms in the tick that stood the robot up."""
-    core = ExecutorCore(config, terrain)
+    import dataclasses
+    core = ExecutorCore(dataclasses.replace(config, autostand=True), terrain)   # stands whatever
     q = standing_pose()
     feet = feet_world(q, Pose(np.zeros(3), quat_from_rpy(0.0, 0.0, 0.0)), core.model)
     x0, y0 = (0.0, 0.0)

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.frames import Pose, quat_from_rpy, quat_to_rpy
-from common.kinematics import leg_ik
+from common.errors import KinematicsError
+from common.kinematics import leg_fk, leg_ik
 from common.model import load_model, standing_pose
 
 from .footholds import FootholdWeights, select_foothold, terrain_height
@@ -382,14 +383,14 @@ class CrawlGait:
         try:
             leg_ik(leg, body.apply_inverse(np.asarray(foot_world, float)[None])[0], self.model)
             return True
-        except Exception:
+        except KinematicsError:
             return False
 
     def _ik_or_none(self, body: Pose, feet):
         local = body.apply_inverse(feet)
         try:
             return np.concatenate([leg_ik(i, local[i], self.model) for i in range(4)])
-        except Exception:
+        except KinematicsError:
             return None
 
     def _plan_step(self, t: float):
@@ -503,7 +504,7 @@ class CrawlGait:
         for i in range(4):
             try:
                 q[3 * i:3 * i + 3] = leg_ik(i, local[i], self.model)
-            except Exception:
+            except KinematicsError:
                 # Out of reach: the nearest reachable point along the hip-foot line.
                 self.ik_failures += 1
                 q[3 * i:3 * i + 3] = _ik_towards(i, local[i], self.model)
@@ -524,26 +525,41 @@ def _ik_towards(leg, target, model):
     closest to it that it can hold, and continuous as the target moves.
 
     Past a joint limit (the hip roll, mostly, when the swing foot rises beside a body
-    shifted away from it) the angles are clipped to the limit. Out of reach, the foot stops
-    where the hip-foot line leaves the workspace. Never a jump to another pose: a set-point
-    that leaps a few tenths of a radian drives the swing foot into the ground.
+    shifted away from it) the angles are clipped to the limit. Out of reach (too far, or
+    too close to the hip), the foot stops where the hip-foot line leaves the workspace.
+    The standing pose only when nothing on that line solves: the old fallback jumped to it
+    whenever the roll passed its limit, and a set-point that leaps 0.5 rad drives a swing
+    foot into the ground.
     """
     target = np.asarray(target, float)
     i0 = 3 * leg
     lo, hi = model.q_min[i0:i0 + 3], model.q_max[i0:i0 + 3]
     try:
         return np.clip(leg_ik(leg, target, model, check_limits=False), lo, hi)
-    except Exception:
+    except KinematicsError:
         pass
     g = model.legs[leg]
-    a, b, best = 0.0, 1.0, None          # fraction of the way from the hip to the target
+
+    def solve(f):                        # the point a fraction f of the way from the hip
+        try:
+            return leg_ik(leg, g.hip + f * (target - g.hip), model, check_limits=False)
+        except KinematicsError:
+            return None
+    # On the ray from the hip through the target the leg reaches a range of distances, and
+    # the standing foot's distance is inside it: bisect between that point (solves) and
+    # the target (does not) for the reachable point nearest the target, beyond the reach
+    # or inside the inner reach alike.
+    dist = float(np.linalg.norm(target - g.hip))
+    nominal = float(np.linalg.norm(leg_fk(leg, standing_pose()[i0:i0 + 3], model) - g.hip))
+    a, b = nominal / max(dist, 1e-9), 1.0
+    best = solve(a)
+    if best is None:
+        return np.clip(standing_pose()[i0:i0 + 3], lo, hi)
     for _ in range(20):
         mid = 0.5 * (a + b)
-        try:
-            best = leg_ik(leg, g.hip + mid * (target - g.hip), model, check_limits=False)
-            a = mid
-        except Exception:
+        q = solve(mid)
+        if q is not None:
+            best, a = q, mid
+        else:
             b = mid
-    if best is None:
-        best = standing_pose()[i0:i0 + 3]
     return np.clip(best, lo, hi)

@@ -25,20 +25,28 @@ TICK = 0.01            # executor period, s
 class Latency:
     """Delays of the real process stack that the in-process loop leaves out by default.
 
-    pose_s: mocap sample to BODY_POSE (the simulator holds each packet this long; the
-            executor reads at its ticks, so the pose it sees is up to a tick older still);
-    command_s: tick start to the command frames on the bus (compute, LCM, the driver);
-    joint state: with any latency the driver's 200 Hz keep-alive rounds run on their own
-            clock (checked every physics step), so JOINT_STATE is a few ms old at a tick, as
-            it is in the stack.
+    pose_s: mocap sample to BODY_POSE (the simulator holds each packet this long). Samples
+            are taken at 100 Hz on the tick grid and read at the ticks, so any pose_s in
+            (0, 10 ms] shows the executor a pose one tick (10 ms) old: the stack's worst
+            case (there the pose is 0-10 ms old, by the phase between the two clocks);
+    command_s: tick start to the command frames on the bus (compute, LCM, the driver), in
+            whole physics steps (2 ms), at most one tick;
+    joint state: with a Latency (even all zero) the driver's 200 Hz keep-alive rounds run
+            on their own clock, checked every physics step, so JOINT_STATE is a few ms old
+            at a tick, as it is in the stack; without one they run at 4 and 10 ms of each tick.
     """
     pose_s: float = 0.0
     command_s: float = 0.0
 
+    def __post_init__(self):
+        if not 0.0 <= self.pose_s <= 0.1:
+            raise ValueError(f"Latency.pose_s {self.pose_s} s: expected 0 to 0.1")
+        if not 0.0 <= self.command_s <= TICK:
+            raise ValueError(f"Latency.command_s {self.command_s} s: expected 0 to one tick ({TICK} s)")
+
 
 # Measured in the real-time stack on this 2-core machine (docs/executor.md): compute p50
-# about 1 ms and p99 5 ms, LCM and the driver well under 1 ms; mocap at 100 Hz, so the pose
-# is 0-10 ms old at a tick.
+# about 1 ms and p99 3-4.5 ms, LCM and the driver well under 1 ms; mocap at 100 Hz.
 STACK_LATENCY = Latency(pose_s=0.005, command_s=0.002)
 
 
@@ -150,7 +158,7 @@ class Harness:
         for k in range(n + 1):
             t = self.sim.time
             if k == delay:
-                self._send(d.on_command(msg, t, int(round(now * 1e6))), t)
+                self._send(d.on_command(msg, t, int(round(t * 1e6))), t)   # the driver sees its age
             elif k > 0:
                 self._send(d.tick(t), t)
             if k < n:

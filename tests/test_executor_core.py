@@ -225,5 +225,6 @@ def test_warm_up_runs_the_standing_and_step_planning_paths():
     # short of planning a step would leave the first step's first calls in a 10 ms tick.
     from common.terrain import load_terrain
     from executor.core import WALK, ExecutorConfig, warm_up
-    core = warm_up(ExecutorConfig(), load_terrain("flat,rocks1"))
-    assert core.mode == WALK and core.gait._step is not None
+    for autostand in (True, False):                     # --no-autostand warms up too
+        core = warm_up(ExecutorConfig(autostand=autostand), load_terrain("flat,rocks1"))
+        assert core.mode == WALK and core.gait._step is not None

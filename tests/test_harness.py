@@ -33,12 +33,20 @@ def _timings(latency, ticks=30):
 
 def test_no_latency_by_default():
     sent, age = _timings(None)
-    assert np.allclose(sent, 0.0, atol=1e-9)
-    assert np.allclose(age, 0.0, atol=1e-6)
+    assert len(sent) == 30 and np.allclose(sent, 0.0, atol=1e-9)
+    assert len(age) > 20 and np.allclose(age, 0.0, atol=1e-6)
 
 
 def test_latency_delays_the_command_and_ages_the_pose():
     sent, age = _timings(Latency(pose_s=0.005, command_s=0.004))
-    assert np.allclose(sent, 0.004, atol=1e-9), sent
+    assert len(sent) == 30 and np.allclose(sent, 0.004, atol=1e-9), sent
     # Sampled at 100 Hz on the tick grid and held 5 ms: the executor sees it a tick later.
     assert len(age) > 20 and np.allclose(age, 0.01, atol=1e-6), age
+
+
+def test_latency_out_of_range_is_refused():
+    import pytest
+    with pytest.raises(ValueError, match="command_s"):
+        Latency(command_s=0.02)
+    with pytest.raises(ValueError, match="pose_s"):
+        Latency(pose_s=-0.001)
