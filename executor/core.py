@@ -257,7 +257,7 @@ class ExecutorCore:
 
 
 def warm_up(config: ExecutorConfig, terrain=None, ticks: int = 60) -> "ExecutorCore":
-    """Run a throwaway core through standing and one planned step on flat state, so that
+    """Run a throwaway core through standing and one planned step near the map's start, so that
     the first real ticks do not pay for first calls (lazy imports, LAPACK, caches): in the
     process these cost up to 18 ms in the tick that stood the robot up."""
     import dataclasses

@@ -415,7 +415,8 @@ class CrawlGait:
         k = np.array([-1.0, 0.0, 1.0])[:, None]            # one height query: each costs ~0.3 ms
         top = terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
         z_clear = max(top + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
-        body_to = self._body_target(stance, after, [(start[0], start[1], z_clear), (target[0], target[1], z_clear)])
+        apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
+        body_to = self._body_target(stance, after, apex)
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
         # And the body's acceleration moves the zero-moment point away from the centre of
         # mass by a h / g: a minimum-jerk shift of d in T peaks at 5.77 d / T^2, so T is long
@@ -505,7 +506,7 @@ class CrawlGait:
             try:
                 q[3 * i:3 * i + 3] = leg_ik(i, local[i], self.model)
             except KinematicsError:
-                # Out of reach: the nearest reachable point along the hip-foot line.
+                # Out of reach or past a limit: the nearest angles it can hold.
                 self.ik_failures += 1
                 q[3 * i:3 * i + 3] = _ik_towards(i, local[i], self.model)
         return q

@@ -83,9 +83,9 @@ class Harness:
         from mocap_bridge.config import load_config as load_mocap_config
         from mocap_bridge.estimator import Estimator
         from robot_driver.driver import Driver, DriverConfig
+        from sim_bridge.config import SimConfig, load_sim_config
         from sim_bridge.core import SimCore
 
-        from sim_bridge.config import SimConfig, load_sim_config
         self.latency = latency
         if latency is not None and latency.pose_s > 0:
             if not isinstance(sim_config, SimConfig):
