@@ -6,7 +6,8 @@ lateral body shifts per cycle):
   shift   all four feet down; the body moves so that its centre of mass lies inside the
           support triangle of the three feet that stay down, by a margin;
   swing   the foot rises above the highest terrain along its path, travels, and comes down
-          slightly below the foothold so that it presses onto the ground;
+          slightly below the foothold so that it presses onto the ground; it starts when a
+          quarter of the shift's time is left (the body 90 % of the way there);
   settle  a short pause with the foot down before the next step.
 
 Body height and pitch follow the terrain under the feet. Footholds come either from a queue
@@ -46,6 +47,11 @@ class GaitConfig:
     shift_zmp: float = 0.01           # m: peak zero-moment-point excursion of a shift (0: off)
     swing_time: float = 0.32
     settle_time: float = 0.10
+    # The swing starts this fraction of the shift before the shift ends: a minimum-jerk shift
+    # is 90 % done at 0.75 of its time, and its deceleration moves the ZMP further into the
+    # triangle it is entering. Over the matrix with the stack's latency: 0 4 falls of 18 at
+    # 2.7 cm/s, 0.2 3 at 3.1, 0.25 1 at 3.2, 0.3 2 at 3.3, 0.4 7 at 3.3.
+    lift_overlap: float = 0.25
     max_stride: float = 0.11          # longest step a leg takes, m
     max_turn: float = 0.25            # largest yaw change per cycle, rad
     max_body_yaw: float = 0.15        # body heading at most this far from the feet's, rad
@@ -463,6 +469,8 @@ class CrawlGait:
         t_shift = st["t_shift"]
         if tau < t_shift:
             self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(tau / t_shift)))
+        t_lift = t_shift * (1.0 - cfg.lift_overlap)
+        if tau < t_lift:
             phase = "shift"
         elif "t_abort" in st:
             # Aborted swing: lower the foot straight down over 0.1 s, then settle as usual.
@@ -471,8 +479,8 @@ class CrawlGait:
             feet[leg] = st["abort_from"] + a * (down - st["abort_from"])
             stance[leg] = a >= 1.0
             done = tau - st["t_abort"] >= 0.1 + cfg.settle_time
-        elif tau < t_shift + cfg.swing_time:
-            p = self._swing_point(st, (tau - t_shift) / cfg.swing_time)
+        elif tau < t_lift + cfg.swing_time:
+            p = self._swing_point(st, (tau - t_lift) / cfg.swing_time)
             if self._tipping(st):
                 # The centre of mass is leaving the support triangle: put the foot down where
                 # it is, straight below, and carry on from four feet (the next step re-plans).
@@ -485,7 +493,7 @@ class CrawlGait:
             phase = "swing"
         else:
             feet[leg] = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
-            done = tau >= t_shift + cfg.swing_time + cfg.settle_time
+            done = tau >= t_lift + cfg.swing_time + cfg.settle_time
         if done:
             self.footholds[leg] = st["target"]
             self.steps_done += 1
