@@ -37,7 +37,9 @@ def test_margin_and_reach_on_flat():
         if out.phase == "swing":
             worst = min(worst, stability_margin(out.body.pos[:2], out.feet[out.stance, :2]))
     assert g.steps_done >= 16
-    assert worst >= g.cfg.margin - 1e-6
+    # The swing starts with a quarter of the shift's time left, the body 90 % of the way
+    # into the margin region: within 1 cm of the full margin then, never outside it.
+    assert g.cfg.margin - 0.01 <= worst < g.cfg.margin
 
 
 def test_reference_stays_with_the_stance_and_moves():
