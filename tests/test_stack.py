@@ -34,7 +34,7 @@ def modes_in(events):
 def check_walk(tmp_path, course, terrain_dir=None, seconds=55.0):
     """Scripted teleop forward in the real-time stack: 1.2 m without falling, timing reported."""
     stack = Stack(course, tmp_path / "run.lcmlog", terrain_dir=terrain_dir)
-    run = stack.run(walk_script(seconds))         # about 1.6 m at the crawl's 2.8 cm/s
+    run = stack.run(walk_script(seconds))         # about 1.8 m at the crawl's 3.2 cm/s
     assert run.stood_after is not None, run.output[-3000:]
     assert run.exit_code == 0, run.output[-3000:]
     ev = read_log(run.log)
