@@ -106,6 +106,14 @@ class RateLoop:
         )
 
 
+def add_rt_priority_option(ap, why: str) -> None:
+    """The --rt-priority N option of a process shell (see set_realtime); `why` completes
+    "so that other load cannot ..."."""
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="run under SCHED_FIFO at priority N (1..99; needs root or CAP_SYS_NICE), as on a "
+                         f"robot PC, so that other load cannot {why}; 0 (default): normal")
+
+
 def set_realtime(priority: int, log: logging.Logger | None = None) -> bool:
     """Run this process under SCHED_FIFO at `priority` (1..99; root or CAP_SYS_NICE), as a
     robot PC runs its control processes, so that other load cannot delay a tick. Threads

@@ -23,7 +23,7 @@ from common.bus import Bus, Latest, now_utime
 from common.config import positive_float
 from common.errors import TrajlibError
 from common.frames import Pose, quat_normalize
-from common.rate import RateLoop, set_realtime
+from common.rate import RateLoop, add_rt_priority_option, set_realtime
 from common.logs import setup_logging
 from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_t,
                       joint_state_t, teleop_t)
@@ -57,9 +57,7 @@ def parse_args(argv):
     ap.add_argument("--damp-ms", type=positive_float, default=300.0,
                     help="... stale this long: damp (default 300)")
     ap.add_argument("--status-rate", type=positive_float, default=20.0, help="EXECUTOR_STATUS rate, Hz")
-    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                    help="run under SCHED_FIFO at priority N (1..99; needs root or CAP_SYS_NICE), as on a "
-                         "robot PC, so that other load cannot delay a tick; 0 (default): normal")
+    add_rt_priority_option(ap, "delay a tick")
     ap.add_argument("--duration", type=positive_float, default=None, help="exit after this many seconds")
     return ap.parse_args(argv)
 

@@ -24,7 +24,7 @@ import numpy as np
 from common.bus import Bus, now_utime
 from common.errors import TrajlibError
 from common.logs import setup_logging
-from common.rate import set_realtime
+from common.rate import add_rt_priority_option, set_realtime
 from lcmtypes import body_pose_t, mocap_status_t
 
 from .config import DEFAULT_CONFIG, MocapConfig, load_config
@@ -240,9 +240,7 @@ def run_main(argv) -> int:
     ap.add_argument("--body", help="rigid-body name to track")
     ap.add_argument("--rate", type=float, help="nominal source rate, Hz (0: measure)")
     ap.add_argument("--max-missed", type=int, help="valid turns false after this many missed frames")
-    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                    help="run under SCHED_FIFO at priority N (1..99; needs root or CAP_SYS_NICE), as on a "
-                         "robot PC, so that other load cannot hold a pose back; 0 (default): normal")
+    add_rt_priority_option(ap, "hold a pose back")
     ap.add_argument("--duration", type=float, help="stop after this many seconds (tests, benchmarks)")
     args = ap.parse_args(argv)
     set_realtime(args.rt_priority, log)

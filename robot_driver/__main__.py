@@ -26,7 +26,7 @@ from common.bus import Bus, now_utime
 from common.config import DEFAULT_ACTUATORS, load_actuators
 from common.errors import TrajlibError
 from common.logs import setup_logging
-from common.rate import set_realtime
+from common.rate import add_rt_priority_option, set_realtime
 from lcmtypes import estop_t, joint_command_t
 
 from .driver import Driver, DriverConfig, describe_faults
@@ -74,9 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "report it as FAULT_DISABLED and keep retrying)")
     ap.add_argument("--shutdown-damp-s", type=float, default=0.3,
                     help="on SIGINT/SIGTERM send damping for this long before exit motor mode (default 0.3)")
-    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                    help="run under SCHED_FIFO at priority N (1..99; needs root or CAP_SYS_NICE), as on a "
-                         "robot PC, so that other load cannot delay the keep-alive; 0 (default): normal")
+    add_rt_priority_option(ap, "delay the keep-alive")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
     return ap
 
