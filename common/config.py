@@ -23,6 +23,12 @@ DEFAULT_CAN_INTERFACE = "udp_multicast"
 DEFAULT_CAN_CHANNEL = "239.74.163.2"
 DEFAULT_CAN_PORT = 43113
 
+# Where the simulator (or a forwarding mocap PC) sends MAVLink ATT_POS_MOCAP and the mocap
+# bridge listens (DESIGN.md, Wire protocols): loopback only.
+DEFAULT_MAVLINK_HOST = "127.0.0.1"
+DEFAULT_MAVLINK_PORT = 14551
+DEFAULT_MAVLINK = f"{DEFAULT_MAVLINK_HOST}:{DEFAULT_MAVLINK_PORT}"
+
 
 @dataclass(frozen=True)
 class BusConfig:

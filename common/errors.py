@@ -23,3 +23,7 @@ class LibraryError(TrajlibError):
 
 class KinematicsError(TrajlibError):
     """An IK target is out of reach or needs joint angles outside the limits."""
+
+
+class FrameError(TrajlibError, ValueError):
+    """A frame cannot be formed from the data given (a degenerate stance, a zero quaternion)."""

@@ -1,4 +1,7 @@
-"""Poses, quaternions (w, x, y, z) and the NED/world conversions used with motion capture.
+"""Poses, quaternions (w, x, y, z), the stance's local frame and the NED/world conversion.
+
+Each frame convention of the project is written here once; the simulator's mocap
+emulation, the mocap bridge, the planner and the executor import it.
 
 World frame = terrain frame: x along the course, z up. MAVLink poses are NED (x north,
 y east, z down) in the mocap system's own frame; `MocapFrame` says where that frame sits in
@@ -12,6 +15,8 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+
+from .errors import FrameError
 
 
 def quat_normalize(q):
@@ -102,10 +107,6 @@ def quat_to_rpy(q):
     return np.array([roll, pitch, yaw])
 
 
-def yaw_of(q) -> float:
-    return float(quat_to_rpy(q)[2])
-
-
 def rot_z(yaw):
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -144,6 +145,33 @@ class Pose:
     def inverse(self) -> "Pose":
         qi = quat_conjugate(self.quat)
         return Pose(-(quat_to_matrix(qi) @ self.pos), qi)
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """A z-up frame on the terrain: origin (x, y, z) in the world and the yaw of its x axis."""
+
+    x: float
+    y: float
+    z: float
+    yaw: float
+
+    def pose(self) -> Pose:
+        return Pose.from_xyz_yaw(self.x, self.y, self.z, self.yaw)
+
+
+def stance_frame(feet) -> LocalFrame:
+    """The paper's local frame of a stance (section V): origin at the centroid of the four
+    feet (4, 3), leg order FL, FR, BL, BR; x from the XY centre of the rear feet to that of
+    the front feet; z up. The planner's features and the executor's crawl both use it."""
+    f = np.asarray(feet, dtype=float).reshape(4, 3)
+    fx = 0.5 * (f[0, 0] + f[1, 0] - f[2, 0] - f[3, 0])
+    fy = 0.5 * (f[0, 1] + f[1, 1] - f[2, 1] - f[3, 1])
+    if not math.hypot(fx, fy) > 1e-9:
+        raise FrameError(f"stance {np.round(f, 4).tolist()}: front and rear feet share their "
+                         f"XY centre, so the local frame has no x axis")
+    return LocalFrame(float(f[:, 0].mean()), float(f[:, 1].mean()), float(f[:, 2].mean()),
+                      math.atan2(fy, fx))
 
 
 # NED axes expressed in an ENU-like z-up frame: x_ned = x, y_ned = -y, z_ned = -z.

@@ -27,14 +27,6 @@ BODY_LINK = "body"
 N_LEGS = 4
 N_JOINTS = 12
 
-# Mode codes of joint_command_t (DESIGN.md).
-MODE_LIMP, MODE_PD, MODE_DAMP = 0, 1, 2
-
-
-def joint_index(leg: int, joint: int) -> int:
-    return 3 * leg + joint
-
-
 @dataclass(frozen=True)
 class LegGeometry:
     """Offsets of one leg, from the URDF, in the body frame at zero joint angles."""

@@ -18,7 +18,8 @@ import numpy as np
 
 from common.frames import Pose, quat_from_rpy, quat_to_rpy
 from common.kinematics import feet_world
-from common.model import MODE_PD, load_model, standing_pose
+from common.model import load_model, standing_pose
+from lcmtypes import joint_command_t
 
 from .gait import CrawlGait, GaitConfig
 from .statics import gravity_torques
@@ -117,7 +118,7 @@ class ExecutorCore:
 
     def _pd(self, q_des, qd_des=None) -> JointCommand:
         c = JointCommand.zero()
-        c.mode = MODE_PD
+        c.mode = joint_command_t.MODE_PD
         c.q_des = np.asarray(q_des, float).copy()
         c.qd_des = np.zeros(12) if qd_des is None else np.asarray(qd_des, float).copy()
         c.kp, c.kd = self.kp.copy(), self.kd.copy()
@@ -250,7 +251,7 @@ class ExecutorCore:
 
     def _finish(self, cmd, stance, body_target, feet_target) -> TickOutput:
         cmd, note = post_check(self.cfg.safety, cmd)
-        if cmd.mode == MODE_PD and self.mode != HOLD:
+        if cmd.mode == joint_command_t.MODE_PD and self.mode != HOLD:
             self._last_pd = cmd
         return TickOutput(cmd, self.mode, self.reason, self.gait.steps_done, stance, body_target,
                           feet_target, note)

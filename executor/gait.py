@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.frames import Pose, quat_from_rpy, quat_to_rpy
+from common.frames import Pose, quat_from_rpy, quat_to_rpy, stance_frame
 from common.errors import KinematicsError
 from common.kinematics import leg_fk, leg_ik
 from common.model import load_model, standing_pose
@@ -99,15 +99,6 @@ class GaitOutput:
 
 
 # ---------------------------------------------------------------- geometry helpers
-
-def feet_frame(feet) -> Pose:
-    """The paper's local frame of a stance: origin at the centroid of the feet, x from the
-    XY centre of the rear feet to that of the front feet, z up."""
-    feet = np.asarray(feet, float)
-    front, rear = feet[:2, :2].mean(axis=0), feet[2:, :2].mean(axis=0)
-    d = front - rear
-    return Pose.from_xyz_yaw(*feet.mean(axis=0), np.arctan2(d[1], d[0]))
-
 
 def inset_polygon(poly, margin):
     """Shrink a convex counter-clockwise polygon (N, 2) by margin; None if nothing is left."""
@@ -220,8 +211,8 @@ class CrawlGait:
         self.body = Pose(np.asarray(body.pos, float).copy(), np.asarray(body.quat, float).copy())
         self._step = None
         self._moving_steps = 0
-        f = feet_frame(self.footholds)
-        self.ref = np.array([f.pos[0], f.pos[1], frame_yaw(f)])   # where the stance should be
+        f = stance_frame(self.footholds)
+        self.ref = np.array([f.x, f.y, f.yaw])   # where the stance should be
         self._t_idle = t
 
     def set_velocity(self, vx: float, vy: float, yaw_rate: float):
@@ -282,16 +273,17 @@ class CrawlGait:
         # The reference stance advances with the commanded velocity, one step's worth per
         # step. Footholds are placed from it, not from the last footholds, so that foothold
         # adjustments do not add up to a drift; it is kept within reach of the real stance.
-        frame = feet_frame(self.footholds)
+        frame = stance_frame(self.footholds)
+        centre = np.array([frame.x, frame.y])
         c, s = np.cos(self.ref[2]), np.sin(self.ref[2])
         self.ref[:2] += cfg.step_time * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
         self.ref[2] += cfg.step_time * v[2]
-        off = self.ref[:2] - frame.pos[:2]
+        off = self.ref[:2] - centre
         dist = np.hypot(*off)
         if dist > cfg.ref_slack:
-            self.ref[:2] = frame.pos[:2] + off * cfg.ref_slack / dist
-        dyaw = wrap_angle(self.ref[2] - frame_yaw(frame))
-        self.ref[2] = frame_yaw(frame) + np.clip(dyaw, -0.35, 0.35)
+            self.ref[:2] = centre + off * cfg.ref_slack / dist
+        dyaw = wrap_angle(self.ref[2] - frame.yaw)
+        self.ref[2] = frame.yaw + np.clip(dyaw, -0.35, 0.35)
         # In a steady crawl the leg about to swing sits 3/8 of a stride behind its nominal
         # place and lands 5/8 ahead; the reference is the stance centroid at a step's start,
         # so aim 5/8 of a cycle's travel ahead of it.
@@ -314,17 +306,17 @@ class CrawlGait:
         Rp = _rx(q[0]) @ _ry(q[1])
         knee = g.hip + _rx(q[0]) @ g.pitch_offset + Rp @ g.knee_offset
         rel = knee - self.nominal[leg]
-        yaw = frame_yaw(feet_frame(self.footholds))
+        yaw = stance_frame(self.footholds).yaw
         c, s = np.cos(yaw), np.sin(yaw)
         return np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1], rel[2]])
 
     def _body_target(self, stance_legs, feet_after, swing_apex=()) -> Pose:
         cfg = self.cfg
-        frame = feet_frame(feet_after)
+        frame = stance_frame(feet_after)
         # Heading from the reference (the commanded one), not from the feet: the front and
         # rear feet are only about 16 cm apart, so a foothold moved 1 cm sideways to a better
         # cell turns the feet's frame by 0.06 rad, and a body that followed it would wander.
-        yaw = frame_yaw(frame)
+        yaw = frame.yaw
         yaw += float(np.clip(wrap_angle(self.ref[2] - yaw), -cfg.max_body_yaw, cfg.max_body_yaw))
         tri = ccw(self.footholds[list(stance_legs), :2])
         region = inset_polygon(tri, cfg.margin)
@@ -332,7 +324,7 @@ class CrawlGait:
         com = np.array([c * cfg.com_offset[0] - s * cfg.com_offset[1], s * cfg.com_offset[0] + c * cfg.com_offset[1]])
         # Aim between the stance before and after the step: aiming at the stance after it
         # leaves the swing leg, the rearmost relative to its hip, out of reach.
-        want = 0.5 * (frame.pos[:2] + self.footholds[:, :2].mean(axis=0)) + com
+        want = 0.5 * (np.array([frame.x, frame.y]) + self.footholds[:, :2].mean(axis=0)) + com
         if region is None:       # margin wider than the triangle allows: its centroid
             region = tri.mean(axis=0, keepdims=True)
             xy = region[0]
@@ -523,10 +515,6 @@ class CrawlGait:
 def wrap_angle(a):
     """Angle(s) into [-pi, pi)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def frame_yaw(p: Pose) -> float:
-    return float(quat_to_rpy(p.quat)[2])
 
 
 def _ik_towards(leg, target, model):

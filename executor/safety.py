@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.frames import quat_to_rpy
-from common.model import MODE_DAMP, MODE_LIMP, MODE_PD, load_model
+from common.model import load_model
+from lcmtypes import joint_command_t
 
 
 TILT_REASON = "tilt"     # how the reason of a tilt e-stop begins (log readers look for it)
@@ -72,7 +73,7 @@ class JointCommand:
     def zero() -> "JointCommand":
         """Every tick starts from this: limp, all zero; a confused controller replays nothing."""
         z = np.zeros(12)
-        return JointCommand(MODE_LIMP, z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
+        return JointCommand(joint_command_t.MODE_LIMP, z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
 
     def to_lcm(self, utime: int, seq: int):
         """The JOINT_COMMAND message (lcmtypes.joint_command_t) of this command."""
@@ -86,7 +87,7 @@ class JointCommand:
     @staticmethod
     def damping(kd: float) -> "JointCommand":
         c = JointCommand.zero()
-        c.mode = MODE_DAMP
+        c.mode = joint_command_t.MODE_DAMP
         c.kd[:] = kd
         return c
 
@@ -96,7 +97,7 @@ def post_check(cfg: SafetyConfig, cmd: JointCommand) -> tuple[JointCommand, str]
     arrays = (cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff)
     if not all(np.all(np.isfinite(a)) for a in arrays):
         return JointCommand.damping(cfg.damp_kd), "non-finite command replaced by damping"
-    if cmd.mode != MODE_PD:
+    if cmd.mode != joint_command_t.MODE_PD:
         return cmd, ""
     m = load_model()
     lo, hi = m.q_min + cfg.limit_margin, m.q_max - cfg.limit_margin

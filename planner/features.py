@@ -29,6 +29,7 @@ import numpy as np
 
 from common.atomic import atomic_path
 from common.errors import TrajlibError
+from common.frames import LocalFrame
 from common.terrain import REPO_ROOT, HeightMap
 
 log = logging.getLogger(__name__)
@@ -76,32 +77,6 @@ class FeatureGrid:
 
 
 GRID = FeatureGrid()
-
-
-@dataclass(frozen=True)
-class LocalFrame:
-    """A local frame: origin (x, y, z) in the world and yaw of its x axis about world z."""
-
-    x: float
-    y: float
-    z: float
-    yaw: float
-
-    def pose(self):
-        from common.frames import Pose
-        return Pose.from_xyz_yaw(self.x, self.y, self.z, self.yaw)
-
-
-def local_frame(feet) -> LocalFrame:
-    """The local frame of a stance: feet (4, 3) world, leg order FL, FR, BL, BR."""
-    feet = np.asarray(feet, dtype=float).reshape(4, 3)
-    origin = feet.mean(axis=0)
-    forward = feet[0:2, :2].mean(axis=0) - feet[2:4, :2].mean(axis=0)
-    if not np.hypot(*forward) > 1e-9:
-        raise PlannerError(f"stance {np.round(feet, 4).tolist()}: front and rear feet share their "
-                           f"XY centre, so the local frame has no x axis")
-    return LocalFrame(float(origin[0]), float(origin[1]), float(origin[2]),
-                      float(np.arctan2(forward[1], forward[0])))
 
 
 def window_points(x, y, yaw, grid: FeatureGrid = GRID):

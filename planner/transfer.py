@@ -39,12 +39,13 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from common.frames import Pose
+from common.errors import FrameError
+from common.frames import LocalFrame, Pose, stance_frame
 from common.library import Library, Step
 from common.terrain import HeightMap
 
-from .features import (GRID, FeatureGrid, LocalFrame, PCABasis, PlannerError, check_map,
-                       local_frame, raw_window, window_inside)
+from .features import (GRID, FeatureGrid, PCABasis, PlannerError, check_map, raw_window,
+                       window_inside)
 
 log = logging.getLogger(__name__)
 
@@ -341,8 +342,8 @@ def step_features(steps: Sequence[Step], source: HeightMap, basis: PCABasis):
     out = []
     for k, st in enumerate(steps):
         try:
-            fr = local_frame(st.start_feet)
-        except PlannerError as e:
+            fr = stance_frame(st.start_feet)
+        except FrameError as e:
             out.append(f"no local frame: {e}")
             continue
         if not bool(window_inside(source, fr.x, fr.y, fr.yaw, basis.grid)):

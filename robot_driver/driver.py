@@ -27,16 +27,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common import mit_protocol as mp
-from common.model import MODE_DAMP, MODE_LIMP, MODE_PD, N_JOINTS, load_model
-from lcmtypes import driver_status_t, joint_state_t
+from common.model import N_JOINTS, load_model
+from lcmtypes import driver_status_t, joint_command_t, joint_state_t
 
 FAULT_NO_REPLY = joint_state_t.FAULT_NO_REPLY
 FAULT_OUT_OF_RANGE = joint_state_t.FAULT_OUT_OF_RANGE
 FAULT_ACTUATOR = joint_state_t.FAULT_ACTUATOR
 FAULT_DISABLED = joint_state_t.FAULT_DISABLED
 
-MODES = (MODE_LIMP, MODE_PD, MODE_DAMP)
-MODE_NAMES = {MODE_LIMP: "limp", MODE_PD: "pd", MODE_DAMP: "damp"}
+MODES = (joint_command_t.MODE_LIMP, joint_command_t.MODE_PD, joint_command_t.MODE_DAMP)
+MODE_NAMES = {joint_command_t.MODE_LIMP: "limp", joint_command_t.MODE_PD: "pd", joint_command_t.MODE_DAMP: "damp"}
 
 
 @dataclass(frozen=True)
@@ -147,7 +147,7 @@ class Driver:
         self._cmd_utime = None
         self._rejected_hold = False    # a rejected command -> damping until the next valid one
         self.last_reject = ""
-        self.out_mode = MODE_LIMP
+        self.out_mode = joint_command_t.MODE_LIMP
         self.watchdog = "limp"
         self._round_open = False
         self._round_start = -math.inf
@@ -182,9 +182,9 @@ class Driver:
                 for a in self.acts]
 
     def frames_for(self, cmd) -> list:
-        if cmd.mode == MODE_LIMP:
+        if cmd.mode == joint_command_t.MODE_LIMP:
             return self.limp_frames()
-        if cmd.mode == MODE_DAMP:
+        if cmd.mode == joint_command_t.MODE_DAMP:
             kd = np.where(np.asarray(cmd.kd) > 0, cmd.kd, self.cfg.damping_kd)
             return self.damping_frames(kd)
         return [self.command_frame(i, cmd.q_des[i], cmd.qd_des[i], cmd.kp[i], cmd.kd[i], cmd.tau_ff[i])
@@ -216,9 +216,9 @@ class Driver:
     def _update_watchdog(self, now: float) -> None:
         age = now - self._cmd_time
         if age > self.cfg.limp_timeout_s:
-            self.watchdog, self.out_mode = "limp", MODE_LIMP
+            self.watchdog, self.out_mode = "limp", joint_command_t.MODE_LIMP
         elif self.estop or self._rejected_hold or age > self.cfg.command_timeout_s:
-            self.watchdog, self.out_mode = "damping", MODE_DAMP
+            self.watchdog, self.out_mode = "damping", joint_command_t.MODE_DAMP
         else:
             self.watchdog, self.out_mode = "ok", self._cmd.mode
 

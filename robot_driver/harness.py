@@ -19,7 +19,7 @@ import can
 from common.bus import Bus, now_utime
 from common.bus import free_udp_port  # noqa: F401  (the tests import it from here)
 from common.config import load_actuators
-from common.model import MODE_PD, standing_pose
+from common.model import standing_pose
 from lcmtypes import driver_status_t, joint_command_t, joint_state_t, sim_state_t
 
 REPO = Path(__file__).resolve().parents[1]
@@ -112,7 +112,7 @@ class LcmRecorder:
             time.sleep(0.01)
         return predicate()
 
-    def publish_command(self, seq, q=None, kp=7.5, kd=0.3, mode=MODE_PD, utime=None, tau=0.0):
+    def publish_command(self, seq, q=None, kp=7.5, kd=0.3, mode=joint_command_t.MODE_PD, utime=None, tau=0.0):
         c = joint_command_t()
         c.utime = now_utime() if utime is None else utime
         c.seq, c.mode = seq, mode

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from common import mit_protocol as mp
 from common.config import load_actuators
-from common.model import MODE_DAMP, MODE_LIMP, MODE_PD, load_model, standing_pose
+from common.model import load_model, standing_pose
 from lcmtypes import joint_command_t
 from robot_driver.driver import (FAULT_ACTUATOR, FAULT_DISABLED, FAULT_NO_REPLY, FAULT_OUT_OF_RANGE,
                                  Driver, DriverConfig)
@@ -26,7 +26,7 @@ def wall(now):
     return WALL0 + int(now * 1e6)
 
 
-def command(now, mode=MODE_PD, q=None, kp=7.5, kd=0.3, tau=0.0, seq=0, qd=0.0):
+def command(now, mode=joint_command_t.MODE_PD, q=None, kp=7.5, kd=0.3, tau=0.0, seq=0, qd=0.0):
     c = joint_command_t()
     c.utime, c.seq, c.mode = wall(now), seq, mode
     c.q_des = list(standing_pose() if q is None else q)
@@ -79,19 +79,19 @@ def test_valid_pd_command_one_frame_per_actuator():
         assert abs(kp - 7.5) <= mp.quantum(*a.ranges.kp, 12)
         assert abs(kd - 0.32) <= mp.quantum(*a.ranges.kd, 12)
         assert abs(t - 0.1) <= mp.quantum(*a.ranges.t, 12)
-    assert d.watchdog == "ok" and d.out_mode == MODE_PD
+    assert d.watchdog == "ok" and d.out_mode == joint_command_t.MODE_PD
 
 
 def test_limp_and_damp_modes():
     d = started_driver()
-    limp = decoded(d.on_command(command(0.01, mode=MODE_LIMP), 0.01, wall(0.01)))
+    limp = decoded(d.on_command(command(0.01, mode=joint_command_t.MODE_LIMP), 0.01, wall(0.01)))
     for p, v, kp, kd, t in limp:
         assert kp == 0 and kd == 0 and abs(t) < 1e-3 and abs(p) < 1e-3
-    damp = decoded(d.on_command(command(0.02, mode=MODE_DAMP, kp=7.5, kd=0.5), 0.02, wall(0.02)))
+    damp = decoded(d.on_command(command(0.02, mode=joint_command_t.MODE_DAMP, kp=7.5, kd=0.5), 0.02, wall(0.02)))
     for p, v, kp, kd, t in damp:
         assert kp == 0 and abs(kd - 0.5) < 1e-3 and abs(t) < 1e-3
     # damp with kd 0 uses the driver's damping gain: damping must damp
-    damp0 = decoded(d.on_command(command(0.03, mode=MODE_DAMP, kd=0.0), 0.03, wall(0.03)))
+    damp0 = decoded(d.on_command(command(0.03, mode=joint_command_t.MODE_DAMP, kd=0.0), 0.03, wall(0.03)))
     assert all(abs(kd - 0.3) < 1e-3 and kp == 0 for _, _, kp, kd, _ in damp0)
 
 
@@ -312,7 +312,7 @@ def test_status_counters():
     d.on_can_error(2)
     s = d.status(0.02, wall(0.02))
     assert (s.frames_sent, s.can_errors, s.commands_received, s.watchdog) == (12, 2, 1, "ok")
-    assert s.enabled == [True] * 12 and s.mode == MODE_PD
+    assert s.enabled == [True] * 12 and s.mode == joint_command_t.MODE_PD
 
 
 @settings(max_examples=200, deadline=None)

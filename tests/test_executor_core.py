@@ -5,7 +5,8 @@ import pytest
 
 from common.frames import Pose, quat_from_rpy
 from common.kinematics import feet_world
-from common.model import MODE_DAMP, MODE_LIMP, MODE_PD, load_model, standing_pose
+from common.model import load_model, standing_pose
+from lcmtypes import joint_command_t
 from executor.core import DAMP, ESTOP, HOLD, LIMP, STAND, WALK, ExecutorConfig, ExecutorCore, TickInput
 from executor.safety import JointCommand, SafetyConfig, post_check
 
@@ -27,7 +28,7 @@ class PerfectRobot:
         return TickInput(**args)
 
     def apply(self, out):
-        if out.command.mode == MODE_PD:
+        if out.command.mode == joint_command_t.MODE_PD:
             self.q = out.command.q_des.copy()
             if out.body_target is not None:
                 self.body = out.body_target
@@ -44,7 +45,7 @@ def run(core, robot, t0, seconds, **kw):
 def test_limp_until_state_is_fresh():
     core = ExecutorCore()
     out = core.tick(TickInput(t=0.0))
-    assert out.mode == LIMP and out.command.mode == MODE_LIMP
+    assert out.mode == LIMP and out.command.mode == joint_command_t.MODE_LIMP
     assert not np.any(out.command.kp) and not np.any(out.command.tau_ff)
 
 
@@ -53,7 +54,7 @@ def test_autostand_rises_by_spline_to_the_standing_pose():
     robot = PerfectRobot(lying)
     core = ExecutorCore()
     out, t = run(core, robot, 0.0, 0.05)
-    assert out.mode == STAND and out.command.mode == MODE_PD
+    assert out.mode == STAND and out.command.mode == joint_command_t.MODE_PD
     # Smooth: no set-point jumps faster than the configured speed allows.
     prev = robot.q.copy()
     steps = []
@@ -85,11 +86,11 @@ def test_stale_pose_holds_then_damps_then_stands_again():
     assert out.mode == STAND
     held = out.command.q_des.copy()
     out = core.tick(robot.input(t, pose_age=0.08))
-    assert out.mode == HOLD and out.command.mode == MODE_PD
+    assert out.mode == HOLD and out.command.mode == joint_command_t.MODE_PD
     np.testing.assert_allclose(out.command.q_des, held)
     assert "BODY_POSE" in out.reason
     out, t = run(core, robot, t + DT, 0.5, pose_age=1.0)
-    assert out.mode == DAMP and out.command.mode == MODE_DAMP
+    assert out.mode == DAMP and out.command.mode == joint_command_t.MODE_DAMP
     assert np.all(out.command.kp == 0) and np.all(out.command.kd > 0)
     out = core.tick(robot.input(t))
     assert out.mode == STAND
@@ -108,7 +109,7 @@ def test_estop_latches_until_reset():
     core = ExecutorCore()
     out, t = run(core, robot, 0.0, 3.0)
     out = core.tick(robot.input(t, estop=True, estop_reason="operator"))
-    assert out.mode == ESTOP and out.command.mode == MODE_DAMP and out.reason == "operator"
+    assert out.mode == ESTOP and out.command.mode == joint_command_t.MODE_DAMP and out.reason == "operator"
     out, t = run(core, robot, t + DT, 0.5)          # estop message gone: still latched
     assert out.mode == ESTOP
     out = core.tick(robot.input(t, request="reset"))
@@ -150,22 +151,22 @@ def test_each_tick_starts_from_zero():
     robot = PerfectRobot()
     core = ExecutorCore()
     out, t = run(core, robot, 0.0, 1.0)
-    assert out.command.mode == MODE_PD
+    assert out.command.mode == joint_command_t.MODE_PD
     out = core.tick(robot.input(t, request="limp"))
     c = out.command
-    assert c.mode == MODE_LIMP and not any(np.any(a) for a in (c.q_des, c.kp, c.kd, c.tau_ff))
+    assert c.mode == joint_command_t.MODE_LIMP and not any(np.any(a) for a in (c.q_des, c.kp, c.kd, c.tau_ff))
 
 
 def test_post_check_damps_non_finite_and_clamps_limits():
     cfg = SafetyConfig()
     c = JointCommand.zero()
-    c.mode = MODE_PD
+    c.mode = joint_command_t.MODE_PD
     c.q_des = standing_pose()
     c.q_des[4] = np.nan
     out, note = post_check(cfg, c)
-    assert out.mode == MODE_DAMP and "non-finite" in note
+    assert out.mode == joint_command_t.MODE_DAMP and "non-finite" in note
     c = JointCommand.zero()
-    c.mode = MODE_PD
+    c.mode = joint_command_t.MODE_PD
     c.q_des = MODEL.q_max + 1.0
     c.kp[:] = 1e3
     out, note = post_check(cfg, c)
@@ -198,15 +199,15 @@ def test_limp_request_while_estopped_or_stale_is_kept():
     out, t = run(core, robot, 0.0, 3.0)
     out = core.tick(robot.input(t, estop=True, estop_reason="operator"))
     out = core.tick(robot.input(t + DT, estop=True, request="limp"))
-    assert out.mode == ESTOP and out.command.mode == MODE_DAMP
+    assert out.mode == ESTOP and out.command.mode == joint_command_t.MODE_DAMP
     out = core.tick(robot.input(t + 2 * DT, request="reset"))
     out, t = run(core, robot, t + 3 * DT, 1.0)
-    assert out.mode == LIMP and out.command.mode == MODE_LIMP
+    assert out.mode == LIMP and out.command.mode == joint_command_t.MODE_LIMP
     # While the pose is stale: limp at once (no hold), and no standing up when it is back.
     core = ExecutorCore()
     out, t = run(core, robot, 0.0, 3.0)
     out = core.tick(robot.input(t, pose_age=0.08, request="limp"))
-    assert out.mode == LIMP and out.command.mode == MODE_LIMP
+    assert out.mode == LIMP and out.command.mode == joint_command_t.MODE_LIMP
     out, t = run(core, robot, t + DT, 1.0)
     assert out.mode == LIMP
     # A stand request during an e-stop is not kept: after the reset, autostand decides.

@@ -8,8 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.terrain import HeightMap, project_board
-from planner.features import (DEFAULT_BASIS, GRID, FeatureGrid, LocalFrame, PCABasis, PlannerError,
-                              build_basis, feature_vector, local_frame, window_inside, window_points)
+from common.errors import FrameError
+from common.frames import LocalFrame, stance_frame
+from planner.features import (DEFAULT_BASIS, GRID, FeatureGrid, PCABasis, PlannerError,
+                              build_basis, feature_vector, window_inside, window_points)
 
 
 def test_grid_is_the_papers():
@@ -26,14 +28,14 @@ def test_local_frame_follows_a_rigid_motion(x, y, z, yaw):
     c, s = np.cos(yaw), np.sin(yaw)
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     moved = feet @ R.T + [x, y, z]
-    fr = local_frame(moved)
+    fr = stance_frame(moved)
     assert np.allclose([fr.x, fr.y, fr.z], moved.mean(axis=0))
     assert np.isclose(np.angle(np.exp(1j * (fr.yaw - yaw))), 0.0, atol=1e-9)
 
 
 def test_local_frame_needs_an_x_axis():
-    with pytest.raises(PlannerError, match="no x axis"):
-        local_frame(np.zeros((4, 3)))
+    with pytest.raises(FrameError, match="no x axis"):
+        stance_frame(np.zeros((4, 3)))
 
 
 def test_feature_is_zero_mean_and_samples_in_the_frame():

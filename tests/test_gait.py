@@ -7,7 +7,8 @@ from common.frames import Pose, quat_from_rpy
 from common.kinematics import feet_world, leg_ik, pinocchio_model
 from common.model import load_model, standing_pose
 from common.terrain import flat_board
-from executor.gait import CrawlGait, feet_frame, stability_margin
+from common.frames import stance_frame
+from executor.gait import CrawlGait, stability_margin
 from executor.statics import gravity_torques, leg_jacobian
 
 
@@ -44,10 +45,10 @@ def test_margin_and_reach_on_flat():
 
 def test_reference_stays_with_the_stance_and_moves():
     g, m, outs = _walk()
-    f = feet_frame(g.footholds)
-    assert np.hypot(*(g.ref[:2] - f.pos[:2])) <= g.cfg.ref_slack + 1e-9
-    assert f.pos[0] - 0.1 > 0.4 * 0.06 * 17.0          # walked forward
-    assert abs(f.pos[1] - 0.305) < 0.02                # and straight
+    f = stance_frame(g.footholds)
+    assert np.hypot(g.ref[0] - f.x, g.ref[1] - f.y) <= g.cfg.ref_slack + 1e-9
+    assert f.x - 0.1 > 0.4 * 0.06 * 17.0               # walked forward
+    assert abs(f.y - 0.305) < 0.02                     # and straight
 
 
 def test_statics_match_pinocchio():

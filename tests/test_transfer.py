@@ -13,7 +13,8 @@ from common.errors import LibraryError
 from common.library import Library
 from common.terrain import load_terrain, project_board, real_board
 from planner.__main__ import main as planner_main
-from planner.features import GRID, PCABasis, PlannerError, local_frame, raw_window, window_inside
+from common.frames import stance_frame
+from planner.features import GRID, PCABasis, PlannerError, raw_window, window_inside
 from planner import synthetic
 from planner.transfer import (CandidateSpec, Progress, fast_candidates, lattice, reference_candidates,
                               transfer, transfer_library)
@@ -33,7 +34,7 @@ def with_relief(hm, poses, min_std=0.004):
 
 
 def frames(lib):
-    return [local_frame(s.start_feet) for s in lib.steps]
+    return [stance_frame(s.start_feet) for s in lib.steps]
 
 
 def angle_diff(a, b):
