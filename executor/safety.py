@@ -14,10 +14,8 @@ import numpy as np
 
 from common.frames import quat_to_rpy
 from common.model import load_model
+from common.status import TILT_REASON
 from lcmtypes import joint_command_t
-
-
-TILT_REASON = "tilt"     # how the reason of a tilt e-stop begins (log readers look for it)
 
 
 @dataclass(frozen=True)

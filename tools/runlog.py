@@ -14,7 +14,7 @@ import numpy as np
 
 import lcmtypes
 from common.frames import quat_to_rpy
-from executor.safety import TILT_REASON
+from common.status import TILT_REASON
 
 TYPES = {
     "SIM_STATE": lcmtypes.sim_state_t, "BODY_POSE": lcmtypes.body_pose_t,
