@@ -25,7 +25,7 @@ from common.bus import Bus, now_utime
 from common.errors import TrajlibError
 from common.logs import setup_logging
 from common.rate import add_rt_priority_option, set_realtime
-from lcmtypes import body_pose_t, mocap_status_t
+from lcmtypes import mocap_status_t
 
 from .config import DEFAULT_CONFIG, MocapConfig, load_config
 from .estimator import Estimator
@@ -74,13 +74,7 @@ class Bridge:
     # -- messages ----------------------------------------------------------------------
 
     def _publish_pose(self, e) -> None:
-        m = body_pose_t()
-        m.frame_utime = e.frame_utime
-        m.pos, m.quat = [float(v) for v in e.pos], [float(v) for v in e.quat]
-        m.vel, m.omega = [float(v) for v in e.vel], [float(v) for v in e.omega]
-        m.valid, m.age_frames = bool(e.valid), int(e.age_frames)
-        m.utime = now_utime()
-        self.bus.publish(self.cfg.bridge.channel, m)
+        self.bus.publish(self.cfg.bridge.channel, e.to_lcm(now_utime()))
         self.published += 1
 
     def publish_status(self) -> None:

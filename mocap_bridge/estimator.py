@@ -80,6 +80,17 @@ class BodyEstimate:
     accepted: bool          # this update's frame was accepted
     reason: str = ""        # why not, when not
 
+    def to_lcm(self, utime: int):
+        """The BODY_POSE message (lcmtypes.body_pose_t) of this estimate, published at utime:
+        what the bridge process sends and what the in-process harness hands the executor."""
+        from lcmtypes import body_pose_t
+        m = body_pose_t()
+        m.utime, m.frame_utime = int(utime), int(self.frame_utime)
+        m.pos, m.quat = [float(v) for v in self.pos], [float(v) for v in self.quat]
+        m.vel, m.omega = [float(v) for v in self.vel], [float(v) for v in self.omega]
+        m.valid, m.age_frames = bool(self.valid), int(self.age_frames)
+        return m
+
 
 @dataclass
 class _Sample:
