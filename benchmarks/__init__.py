@@ -1,0 +1,1 @@
+"""Benchmarks that print tables: `trajlib bench [NAME ...]` or `python -m benchmarks`."""

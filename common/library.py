@@ -4,8 +4,8 @@ A Step starts when all four feet are on the ground. Its start state is the four 
 positions (world frame), the body pose and the 12 joint angles; its action is the joint-angle
 sequence at 100 Hz from lift-off until all four feet are down again, with the body pose and
 the stance configuration (which feet are on the ground) at each sample. Its origin says
-where it came from: recorded (teleoperation), planned (footstep planner) or transferred
-(from step k of library L, with the match score).
+where it came from: recorded (teleoperation), synthetic (made from the robot model),
+planned (footstep planner) or transferred (from step k of library L, with the match score).
 
 File format (docs/formats.md): one .npz per library, arrays of all steps concatenated with
 offsets, written atomically; `Library.to_lcm()` is the PLAN message.
@@ -27,7 +27,8 @@ from .frames import Pose, quat_normalize
 FORMAT = "trajlib-library"
 FORMAT_VERSION = 1
 SAMPLE_RATE = 100.0
-ORIGINS = ("recorded", "planned", "transferred")
+#: Valid values of Step.origin (docs/formats.md).
+ORIGINS = ("recorded", "synthetic", "planned", "transferred")
 
 
 @dataclass
@@ -71,10 +72,6 @@ class Step:
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0]) if self.n else 0.0
-
-    @property
-    def start_body(self) -> Pose:
-        return Pose(self.start_body_pos, quat_normalize(self.start_body_quat))
 
     def swing_legs(self) -> list[int]:
         """Legs that leave the ground at some sample of the step."""

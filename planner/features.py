@@ -28,9 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from common.atomic import atomic_path
+from common.config import REPO_ROOT
 from common.errors import TrajlibError
 from common.frames import LocalFrame
-from common.terrain import REPO_ROOT, HeightMap
+from common.terrain import HeightMap
 
 log = logging.getLogger(__name__)
 

@@ -11,9 +11,7 @@ import numpy as np
 
 from common.frames import Pose, quat_normalize
 from common.kinematics import feet_body
-
-#: Leg colours of the paper's figures: red left, green right; bright front, dark back.
-LEG_COLOURS = ("#ff2020", "#20e020", "#8b0000", "#006400")
+from common.plots import LEG_COLOURS, plot_heightmap
 
 
 def step_traces(step):
@@ -34,7 +32,6 @@ def plot_steps(ax, library, terrain=None, region=None, label_scores: bool = Fals
     terrain. Returns the number of steps drawn.
     """
     if terrain is not None:
-        from tools.plots import plot_heightmap
         plot_heightmap(ax, terrain, colorbar=False)
     for st in library.steps:
         body, feet = step_traces(st)

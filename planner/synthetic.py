@@ -91,7 +91,7 @@ def standing_step(terrain: HeightMap, x: float, y: float, yaw: float, swing_leg:
         q[k] = ik_world(feet, body)
         body_pos[k], body_quat[k] = body.pos, body.quat
         stance[k, swing_leg] = k == n - 1
-    return Step(feet0, body0.pos, body0.quat, q0, t, q, body_pos, body_quat, stance)
+    return Step(feet0, body0.pos, body0.quat, q0, t, q, body_pos, body_quat, stance, origin="synthetic")
 
 
 def standing_library(terrain: HeightMap, poses, name: str = "synthetic", terrain_spec: str | None = None,

@@ -31,8 +31,8 @@ from __future__ import annotations
 import logging
 import os
 import sys
-from concurrent.futures import ThreadPoolExecutor
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Iterator, Sequence
 
@@ -571,16 +571,12 @@ def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCA
              method: str = "fast", max_matches: int = 1, min_separation: float = 0.10,
              refine_matches: bool = True, progress: bool | None = False,
              name: str | None = None) -> TransferResult:
-    """`transfer_library` with the matches themselves (TransferResult)."""
-    if not isinstance(library, Library):
-        raise PlannerError(f"transfer: library must be a Library, got {type(library).__name__}")
-    for label, hm in (("source terrain", source), ("terrain", terrain)):
-        if not isinstance(hm, HeightMap):
-            raise PlannerError(f"transfer: {label} must be a HeightMap, got {type(hm).__name__}")
-    if method not in CANDIDATE_METHODS:
-        raise PlannerError(f"unknown matcher {method!r}; use one of {sorted(CANDIDATE_METHODS)}")
-    if max_matches < 1:
-        raise PlannerError(f"max_matches must be >= 1, got {max_matches}")
+    """`transfer_library` with the matches themselves (TransferResult).
+
+    Phases: check the inputs, see the source steps (`step_features`), match them on the
+    candidate lattice, refine, apply the threshold, place the matched steps and report.
+    """
+    _check_inputs(library, source, terrain, method, max_matches)
     basis = basis if basis is not None else PCABasis.load()
     basis.check_grid(basis.grid)
     check_map(terrain, basis.grid)
@@ -590,23 +586,12 @@ def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCA
     name = name if name is not None else (library.name or library.source or "library")
 
     feats = step_features(library.steps, source, basis)
-    good = [i for i, f in enumerate(feats) if isinstance(f, StepFeature)]
-    gfeats = [feats[i] for i in good]
     bar = Progress(len(spec.yaws()), f"transfer {len(library)} steps", enabled=progress)
     blocks = CANDIDATE_METHODS[method](terrain, basis, spec)
     # Lattice candidates first (best, or separated minima below a looser bound, so that
     # refinement can bring them under the threshold); the threshold is applied last.
     lattice_bound = threshold * (LATTICE_SLACK if refine_matches else 1.0)
-    per_step: list[list[Match]] = [[] for _ in feats]
-    if max_matches == 1:
-        best, count = best_matches(gfeats, blocks, bar)
-        for gi, i in enumerate(good):
-            if np.isfinite(best[gi, 3]):
-                per_step[i] = [Match(*best[gi])]
-    else:
-        mm, count = multi_matches(gfeats, blocks, lattice_bound, max_matches, min_separation, bar)
-        for gi, i in enumerate(good):
-            per_step[i] = mm[gi]
+    per_step, count = _lattice_matches(feats, blocks, lattice_bound, max_matches, min_separation, bar)
     t_match = time.perf_counter() - t0
     if refine_matches:
         flat = [(i, m) for i in range(len(feats)) for m in per_step[i]]
@@ -614,36 +599,8 @@ def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCA
         per_step = [[next(refined) for _ in per_step[i]] for i in range(len(feats))]
     best_pose = {i: min(p, key=lambda m: m.score) for i, p in enumerate(per_step) if p}
     per_step = [sorted((m for m in p if m.score <= threshold), key=lambda m: m.score) for p in per_step]
-    best_score = {i: m.score for i, m in best_pose.items()}
-    out_steps, report_steps = [], []
-    for i, st in enumerate(library.steps):
-        entry = {"step": i, "matched": bool(per_step[i])}
-        f = feats[i]
-        if isinstance(f, str):
-            entry["reason"] = f
-        else:
-            entry["source_frame"] = {"x": f.frame.x, "y": f.frame.y, "yaw": f.frame.yaw}
-            if i in best_pose:
-                bm = best_pose[i]
-                entry.update(x=bm.x, y=bm.y, yaw=bm.yaw, score=bm.score, rms=bm.rms)
-            if not per_step[i]:
-                entry["reason"] = ("no candidate window fits on the terrain" if count == 0 else
-                                   "no candidate below the threshold" if i not in best_pose else
-                                   f"best score {best_score[i]:.4g} above the threshold {threshold:.4g}")
-        placed = []
-        for m in per_step[i]:
-            T = transfer_pose(f, m)
-            new = st.transformed(T, origin="transferred", source_library=name, source_step=i,
-                                 match_score=m.score)
-            out_steps.append(new)
-            placed.append({"x": m.x, "y": m.y, "z": float(T.apply(np.array([f.frame.x, f.frame.y, f.frame.z]))[2]),
-                           "yaw": m.yaw, "score": m.score, "rms": m.rms, "index": len(out_steps) - 1})
-        if placed:
-            entry["z"] = placed[0]["z"]
-            if max_matches > 1:
-                entry["matches"] = placed
-        report_steps.append(entry)
-
+    out_steps, report_steps = _place_steps(library, feats, per_step, best_pose, name, threshold, count,
+                                           max_matches > 1)
     n_matched = sum(1 for p in per_step if p)
     wall = time.perf_counter() - t0
     report = {
@@ -659,8 +616,71 @@ def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCA
     meta = {"transfer": {k: v for k, v in report.items() if k != "steps"}}
     lib = Library(out_steps, name=f"{name}@{terrain.name}", terrain=str(terrain.meta.get("spec", terrain.name)),
                   source=name, meta=meta)
-    matches = per_step
-    return TransferResult(lib, report, matches)
+    return TransferResult(lib, report, per_step)
+
+
+def _check_inputs(library, source, terrain, method: str, max_matches: int) -> None:
+    if not isinstance(library, Library):
+        raise PlannerError(f"transfer: library must be a Library, got {type(library).__name__}")
+    for label, hm in (("source terrain", source), ("terrain", terrain)):
+        if not isinstance(hm, HeightMap):
+            raise PlannerError(f"transfer: {label} must be a HeightMap, got {type(hm).__name__}")
+    if method not in CANDIDATE_METHODS:
+        raise PlannerError(f"unknown matcher {method!r}; use one of {sorted(CANDIDATE_METHODS)}")
+    if max_matches < 1:
+        raise PlannerError(f"max_matches must be >= 1, got {max_matches}")
+
+
+def _lattice_matches(feats, blocks, lattice_bound: float, max_matches: int, min_separation: float,
+                     progress) -> tuple[list[list[Match]], int]:
+    """Per step (features or reasons), its lattice matches; and the number of candidates."""
+    good = [i for i, f in enumerate(feats) if isinstance(f, StepFeature)]
+    gfeats = [feats[i] for i in good]
+    per_step: list[list[Match]] = [[] for _ in feats]
+    if max_matches == 1:
+        best, count = best_matches(gfeats, blocks, progress)
+        for gi, i in enumerate(good):
+            if np.isfinite(best[gi, 3]):
+                per_step[i] = [Match(*best[gi])]
+    else:
+        mm, count = multi_matches(gfeats, blocks, lattice_bound, max_matches, min_separation, progress)
+        for gi, i in enumerate(good):
+            per_step[i] = mm[gi]
+    return per_step, count
+
+
+def _place_steps(library: Library, feats, per_step, best_pose: dict, name: str, threshold: float,
+                 count: int, list_matches: bool):
+    """The transferred steps (one per accepted match) and the report entry of every source step."""
+    out_steps, report_steps = [], []
+    for i, st in enumerate(library.steps):
+        entry = {"step": i, "matched": bool(per_step[i])}
+        f = feats[i]
+        if isinstance(f, str):
+            entry["reason"] = f
+        else:
+            entry["source_frame"] = {"x": f.frame.x, "y": f.frame.y, "yaw": f.frame.yaw}
+            if i in best_pose:
+                bm = best_pose[i]
+                entry.update(x=bm.x, y=bm.y, yaw=bm.yaw, score=bm.score, rms=bm.rms)
+            if not per_step[i]:
+                entry["reason"] = ("no candidate window fits on the terrain" if count == 0 else
+                                   "no candidate below the threshold" if i not in best_pose else
+                                   f"best score {best_pose[i].score:.4g} above the threshold {threshold:.4g}")
+        placed = []
+        for m in per_step[i]:
+            T = transfer_pose(f, m)
+            new = st.transformed(T, origin="transferred", source_library=name, source_step=i,
+                                 match_score=m.score)
+            out_steps.append(new)
+            placed.append({"x": m.x, "y": m.y, "z": float(T.apply(np.array([f.frame.x, f.frame.y, f.frame.z]))[2]),
+                           "yaw": m.yaw, "score": m.score, "rms": m.rms, "index": len(out_steps) - 1})
+        if placed:
+            entry["z"] = placed[0]["z"]
+            if list_matches:
+                entry["matches"] = placed
+        report_steps.append(entry)
+    return out_steps, report_steps
 
 
 __all__ = [

@@ -7,7 +7,8 @@ import pytest
 
 from tools.cli import COMMANDS, available
 
-PACKAGES = ["sim_bridge", "robot_driver", "mocap_bridge", "planner", "executor", "tools", "common"]
+PACKAGES = ["sim_bridge", "robot_driver", "mocap_bridge", "planner", "executor", "tools", "common",
+            "benchmarks"]
 
 
 def test_help_lists_every_subcommand():

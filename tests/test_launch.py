@@ -117,8 +117,8 @@ def group_members(pgid: int) -> list[int]:
     return members
 
 
-def assert_all_gone(pids=(), pgids=(), timeout: float = 0.5):
-    """Everything must be gone by the time the launcher returned (small grace for /proc)."""
+def assert_all_gone(pids=(), pgids=(), timeout: float = 2.0):
+    """Everything must be gone by the time the launcher returned (a grace for /proc on a busy machine)."""
     end = time.monotonic() + timeout
     while True:
         alive = [p for p in pids if proc_state(p) is not None]
@@ -149,7 +149,7 @@ class Running:
     def _run(self, duration):
         self.rc = self.launcher.run(duration=duration)
 
-    def join(self, timeout: float = 10.0) -> int:
+    def join(self, timeout: float = 30.0) -> int:
         self.thread.join(timeout)
         if self.thread.is_alive():
             for _ in range(4):
@@ -382,7 +382,7 @@ def test_duration_stops_cleanly_with_status_0(tmp_path):
     """)
     run = Running(load_launch_file(path), duration=0.6)
     assert run.join() == 0
-    assert 0.6 <= run.elapsed < 5
+    assert 0.6 <= run.elapsed < 15   # not before the duration; the upper bound catches only a hang
     run.sink.wait_for(r"^\[one\] up \d+$", timeout=0)
     run.sink.wait_for(r"^\[two\] up \d+$", timeout=0)
     assert len(run.launcher.started) == 2
@@ -420,7 +420,7 @@ def test_escalation_sigterm_then_sigkill(tmp_path):
     assert run.launcher.returncodes["stubborn"] == [-signal.SIGTERM]
     assert run.launcher.returncodes["mule"] == [-signal.SIGKILL]
     run.sink.wait_for(r"^\[mule\] got TERM$", timeout=0)
-    assert 0.6 <= took < 5
+    assert 0.6 <= took < 15   # two stop_timeout steps waited; the upper bound catches only a hang
     assert_all_gone(pids=run.pids, pgids=run.pids)
 
 

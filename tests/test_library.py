@@ -1,5 +1,6 @@
 """Step library: file round trip, PLAN message round trip, bad files."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -30,6 +31,7 @@ def library():
     steps = [make_step(rng, n=30 + 5 * i) for i in range(5)]
     steps.append(make_step(rng, origin="transferred", source_library="lib_B", source_step=3, match_score=0.12))
     steps.append(make_step(rng, n=0, origin="planned"))
+    steps.append(make_step(rng, origin="synthetic"))
     return Library(steps, name="test", terrain="real:B", source="unit test", meta={"k": [1, 2]})
 
 
@@ -110,6 +112,21 @@ def test_step_validation():
     with pytest.raises(LibraryError, match="q"):
         Step(s.start_feet, s.start_body_pos, s.start_body_quat, s.start_q, s.t, q, s.body_pos,
              s.body_quat, s.stance)
+
+
+def test_synthetic_steps_have_their_own_origin_and_old_files_still_load(tmp_path):
+    from common.terrain import project_board
+    from planner.synthetic import standing_library
+
+    board = project_board("flat")
+    lib = standing_library(board, [(0.3, 0.3, 0.0), (0.32, 0.3, 0.1)])
+    assert len(lib) == 2 and {s.origin for s in lib} == {"synthetic"}
+    # Libraries written before the origin existed said "recorded" for the same steps.
+    old = Library([dataclasses.replace(s, origin="recorded") for s in lib], lib.name, lib.terrain,
+                  lib.source, lib.meta)
+    loaded = Library.load(old.save(tmp_path / "old.npz"))
+    assert [s.origin for s in loaded] == ["recorded", "recorded"]
+    assert_same(old, loaded)
 
 
 def test_transformed_moves_feet_and_body_rigidly():

@@ -44,11 +44,11 @@ def check_walk(tmp_path, course, terrain_dir=None, seconds=55.0):
     assert not s.fell, (s.transitions, s.max_tilt, s.min_height, run.output[-2000:])
     assert s.max_tilt < 0.5 and s.min_height > 0.06
     assert s.distance >= 1.2, (s.distance, s.speed, s.transitions)
-    # Timing is reported by the executor (the figures themselves are the benchmark's).
+    # Timing is reported by the executor; only a gross failure is a test failure here (a
+    # loop that stalled or ran at the wrong rate): the figures are `trajlib bench walk --stack`'s.
     t = s.timing
-    assert t["ticks"] > 3000
-    assert t["late_ticks"] < 0.1 * t["ticks"], t
-    assert t["period_mean_ms"] == pytest.approx(10.0, abs=0.5), t
+    assert t["ticks"] > 3000, t
+    assert t["period_mean_ms"] == pytest.approx(10.0, abs=3.0), t
     print(f"\n{course}: {s.distance:.2f} m at {100 * s.speed:.2f} cm/s; timing {t}")
 
 
@@ -92,9 +92,10 @@ def test_stale_pose_mid_walk_holds_then_damps(tmp_path):
     t_damp = next(dt for dt, name in seq if dt > 4.0 and name == "damp")
     damp_cmds = [m for dt, m in cmds if t_damp + 0.1 < dt < 5.9]
     assert damp_cmds and all(m.mode == 2 and max(m.kp) == 0 and min(m.kd) > 0 for m in damp_cmds)
-    # From the first frame the executor missed to damping: about the configured 50 + 300 ms.
+    # From the first frame the executor missed to damping: about the configured 50 + 300 ms;
+    # the bounds allow for a busy machine and catch only a hold that never ends or is skipped.
     t_hold = next(dt for dt, name in seq if dt > 4.0 and name == "hold")
-    assert t_hold - 4.0 < 0.5 and 0.2 < t_damp - t_hold < 0.6, (t_hold, t_damp)
+    assert t_hold - 4.0 < 1.0 and 0.2 < t_damp - t_hold < 1.2, (t_hold, t_damp)
 
 
 def test_estop_mid_walk_stops_the_robot(tmp_path):

@@ -16,15 +16,15 @@ COMMANDS = {
     "driver": ("robot_driver.__main__", "robot driver: JOINT_COMMAND -> MIT-mode CAN actuators"),
     "can": ("robot_driver.can_tools", "CAN tools: monitor a bus live, decode log files"),
     "mocap": ("mocap_bridge.__main__", "motion-capture bridge: poses -> BODY_POSE (and calibrate)"),
-    "executor": ("executor.__main__", "100 Hz executor: stand, walk, play back libraries, safety"),
-    "planner": ("planner.__main__", "planner: transfer libraries to new terrain, search to a goal"),
+    "executor": ("executor.__main__", "100 Hz executor: stand up, crawl under teleoperation, safety stops"),
+    "planner": ("planner.__main__", "planner, offline: transfer step libraries to new terrain, PCA basis, synthetic steps"),
     "teleop": ("tools.teleop", "teleoperation: joystick or scripted TELEOP messages"),
     "launch": ("tools.launch", "start, watch and stop a set of processes from a launch file"),
     "record": ("tools.record", "record LCM traffic with lcm-logger"),
     "terrain": ("tools.terrain_tool", "terrain boards: generate, inspect, compose, plot"),
     "model": ("common.__main__", "the robot model: masses, limits, standing pose, foot positions"),
     "demo": ("tools.demo", "the main job: run the story on the simulator, write log and figures"),
-    "bench": ("tools.bench", "benchmarks that print tables"),
+    "bench": ("benchmarks.__main__", "benchmarks that print tables (speed, latency, timing)"),
 }
 
 
@@ -45,8 +45,10 @@ def usage(cmds: dict) -> str:
              "trajlib: LittleDog trajectory-library stack (LCM processes, MuJoCo simulator).", "",
              "commands:"]
     lines += [f"  {n:<{width}}  {t}" for n, (_, t) in cmds.items()]
-    lines += ["", "environment: LCM_DEFAULT_URL (default udpm://239.255.76.67:7667?ttl=0), "
-              "TRAJLIB_TERRAIN_DIR (real LittleDog boards)"]
+    from common.bus import DEFAULT_URL
+    from common.terrain.registry import TERRAIN_DIR_ENV
+    lines += ["", f"environment: LCM_DEFAULT_URL (default {DEFAULT_URL}), "
+              f"{TERRAIN_DIR_ENV} (real LittleDog boards)"]
     return "\n".join(lines)
 
 

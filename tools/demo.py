@@ -22,30 +22,31 @@ import numpy as np
 
 from common.atomic import atomic_path
 from common.errors import TrajlibError
-from common.frames import Pose
+from common.frames import Pose, quat_from_rpy, quat_to_matrix
 from common.kinematics import feet_world, pinocchio_model
 from common.model import LEGS, load_model, standing_pose
 from common.terrain import load_terrain
 
 log = logging.getLogger("demo")
+DEFAULT_OUT = "out/demo"
 DEFAULT_COURSE = "flat,rocks1,logs1,steps1"
-# The walk runs on flat boards: the crawl does not yet cross rock boards reliably (issue 6).
+# The walk defaults to flat boards, where every run looks alike; the crawl crosses the rough
+# boards too (`--walk-course flat,rocks1,logs1,steps1`, docs/executor.md).
 DEFAULT_WALK_COURSE = "flat,flat,flat,flat"
 TELEOP_SCRIPT = Path(__file__).resolve().parents[1] / "config" / "teleop" / "forward.txt"
 
 
 def leg_chain_world(q, body: Pose, model=None):
     """Points hip_roll -> hip_pitch -> knee -> foot of each leg, world frame: (4, 4, 3)."""
-    from common.kinematics import _rx, _ry
     model = model or load_model()
     out = np.empty((4, 4, 3))
     for i, g in enumerate(model.legs):
         r, p, k = q[3 * i:3 * i + 3]
-        Rr = _rx(r)
-        Rp = Rr @ _ry(p)
+        Rr = quat_to_matrix(quat_from_rpy(r, 0.0, 0.0))
+        Rp = Rr @ quat_to_matrix(quat_from_rpy(0.0, p, 0.0))
         pts = [g.hip, g.hip + Rr @ g.pitch_offset]
         pts.append(pts[-1] + Rp @ g.knee_offset)
-        pts.append(pts[-1] + Rp @ _ry(k) @ g.foot_offset)
+        pts.append(pts[-1] + Rp @ quat_to_matrix(quat_from_rpy(0.0, k, 0.0)) @ g.foot_offset)
         out[i] = body.apply(np.array(pts))
     return out
 
@@ -54,7 +55,7 @@ def figure_model_on_course(course, out_png: Path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from tools.plots import plot_heightmap
+    from common.plots import LEG_COLOURS, plot_heightmap
 
     model = load_model()
     q = standing_pose()
@@ -68,7 +69,7 @@ def figure_model_on_course(course, out_png: Path):
     ax = fig.add_subplot(2, 1, 1)
     plot_heightmap(ax, course)
     ax.set_title(f"course '{course.name}' with the standing robot (top view)")
-    colours = {"front_left": "red", "back_left": "darkred", "front_right": "lime", "back_right": "darkgreen"}
+    colours = dict(zip(LEGS, LEG_COLOURS))
     for leg, ch in zip(LEGS, chains):
         ax.plot(ch[:, 0], ch[:, 1], "-", color=colours[leg], lw=2)
         ax.plot(ch[-1, 0], ch[-1, 1], "x", color=colours[leg], ms=8, mew=2)
@@ -102,7 +103,7 @@ def walk_on_simulator(course_spec: str, course, out: Path, script_path: Path) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tools.plots import plot_walk
+    from common.plots import plot_walk
     from tools.runlog import read_log, summarise
     from tools.stack import Stack
     from tools.teleop import load_script
@@ -174,11 +175,11 @@ def main(argv=None) -> int:
                                  "Run the main job on the project's own data and say where the "
                                  "results went: the model, a walk of the whole process stack on "
                                  "the simulator (log, figure, summary) and a library transfer.")
-    ap.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    ap.add_argument("--course", default=DEFAULT_COURSE, help=f"terrain course spec (default {DEFAULT_COURSE})")
+    ap.add_argument("--out", default=DEFAULT_OUT, help="output folder (default %(default)s)")
+    ap.add_argument("--course", default=DEFAULT_COURSE, help="terrain course spec (default %(default)s)")
     ap.add_argument("--walk-course", default=DEFAULT_WALK_COURSE,
-                    help=f"terrain of the simulator walk (default {DEFAULT_WALK_COURSE})")
-    ap.add_argument("--script", default=str(TELEOP_SCRIPT), help="teleop script for the walk")
+                    help="terrain of the simulator walk (default %(default)s)")
+    ap.add_argument("--script", default=str(TELEOP_SCRIPT), help="teleop script for the walk (default %(default)s)")
     ap.add_argument("--no-walk", action="store_true", help="skip the simulator walk")
     args = ap.parse_args(argv)
     out = Path(args.out)

@@ -22,10 +22,9 @@ from common.config import CONFIG_DIR
 from lcmtypes import estop_t, executor_status_t
 
 from .launch import Launcher, load_launch_file
-from .teleop import TeleopCommand, command_at, publish
+from .teleop import TeleopCommand, TeleopConfig, command_at, publish
 
 SIM_LAUNCH = CONFIG_DIR / "sim.toml"
-
 
 
 @dataclass
@@ -60,7 +59,7 @@ class Stack:
         os.killpg(self.pid(name), sig)
 
     def run(self, script: list[TeleopCommand], stand_timeout: float = 60.0,
-            events: list | None = None, rate: float = 20.0) -> StackRun:
+            events: list | None = None, rate: float = TeleopConfig.rate) -> StackRun:
         """Launch, wait until standing, play the script, fire events [(t, callable)], stop.
 
         Event times and script times count from when the executor first stood."""

@@ -26,6 +26,21 @@ from lcmtypes import estop_t, executor_command_t, teleop_t
 
 log = logging.getLogger("teleop")
 
+#: Script velocities beyond these are refused as typing errors (LittleDog crawls at cm/s).
+MAX_SCRIPT_SPEED = 0.5      # m/s, |vx| and |vy|
+MAX_SCRIPT_YAW_RATE = 2.0   # rad/s
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    """The settings of `trajlib teleop`; the command line takes its defaults from here."""
+
+    rate: float = 20.0        # TELEOP messages per second (the executor wants 20 Hz or more)
+    delay: float = 0.0        # seconds to wait before the script starts
+    max_v: float = 0.08       # joystick full-stick speed, m/s (above the crawl's top speed)
+    max_yaw: float = 0.4      # joystick full-stick yaw rate, rad/s
+    deadzone: float = 0.1     # stick deflection read as zero (worn sticks do not rest at 0)
+
 
 @dataclass(frozen=True)
 class TeleopCommand:
@@ -52,8 +67,9 @@ def parse_script(text: str, source: str = "<script>") -> list[TeleopCommand]:
             raise ConfigError(f"{source}:{n}: NaN or infinite value in {line!r}")
         if cmds and t < cmds[-1].t:
             raise ConfigError(f"{source}:{n}: time {t} goes backwards (previous {cmds[-1].t})")
-        if abs(vx) > 0.5 or abs(vy) > 0.5 or abs(wz) > 2.0:
-            raise ConfigError(f"{source}:{n}: velocity beyond |v| 0.5 m/s, |yaw rate| 2 rad/s: {line!r}")
+        if abs(vx) > MAX_SCRIPT_SPEED or abs(vy) > MAX_SCRIPT_SPEED or abs(wz) > MAX_SCRIPT_YAW_RATE:
+            raise ConfigError(f"{source}:{n}: velocity beyond |v| {MAX_SCRIPT_SPEED:g} m/s, "
+                              f"|yaw rate| {MAX_SCRIPT_YAW_RATE:g} rad/s: {line!r}")
         cmds.append(TeleopCommand(t, vx, vy, wz))
     if not cmds:
         raise ConfigError(f"{source}: no commands")
@@ -93,7 +109,8 @@ class Joystick:
     with `.venv/bin/pip install pygame` where you use one.
     """
 
-    def __init__(self, index: int = 0, max_v: float = 0.08, max_yaw: float = 0.4, deadzone: float = 0.1):
+    def __init__(self, index: int = 0, max_v: float = TeleopConfig.max_v,
+                 max_yaw: float = TeleopConfig.max_yaw, deadzone: float = TeleopConfig.deadzone):
         try:
             import os
             os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -131,9 +148,12 @@ def main(argv=None) -> int:
     src.add_argument("--release", action="store_true", help="send ESTOP stop=false (reset) and exit")
     src.add_argument("--command", choices=("stand", "walk", "limp", "reset"),
                      help="send one EXECUTOR_COMMAND and exit")
-    ap.add_argument("--rate", type=positive_float, default=20.0, help="TELEOP rate, Hz (default 20)")
-    ap.add_argument("--delay", type=float, default=0.0, help="seconds to wait before the script starts")
-    ap.add_argument("--max-v", type=float, default=0.08, help="joystick full-stick speed, m/s")
+    d = TeleopConfig()
+    ap.add_argument("--rate", type=positive_float, default=d.rate, help="TELEOP rate, Hz (default %(default)s)")
+    ap.add_argument("--delay", type=float, default=d.delay,
+                    help="seconds to wait before the script starts (default %(default)s)")
+    ap.add_argument("--max-v", type=float, default=d.max_v,
+                    help="joystick full-stick speed, m/s (default %(default)s)")
     args = ap.parse_args(argv)
     try:
         bus = Bus()

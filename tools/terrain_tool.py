@@ -46,13 +46,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path, required=True, help="output .npz file")
     c.add_argument("--resolution", type=float, default=None,
                    help="grid spacing in metres (default: the finest board's)")
-    c.add_argument("--gap", type=float, default=0.0, help="floor between boards, metres")
+    c.add_argument("--gap", type=float, default=0.0, help="floor between boards, metres (default %(default)s)")
     c.add_argument("--float32", action="store_true", help="store float32 (half the size)")
 
     pl = sub.add_parser("plot", help="draw a shaded height map with a colour bar to an image")
     pl.add_argument("spec", help="terrain spec")
     pl.add_argument("--out", type=Path, required=True, help="output image, e.g. terrain.png")
-    pl.add_argument("--dpi", type=int, default=120)
+    pl.add_argument("--dpi", type=int, default=120, help="image resolution (default %(default)s)")
     return p
 
 
@@ -80,7 +80,7 @@ def _plot(hm: terrain.HeightMap, out: Path, dpi: int) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tools.plots import plot_heightmap
+    from common.plots import plot_heightmap
 
     xmin, xmax, ymin, ymax = hm.extent
     aspect = (xmax - xmin) / (ymax - ymin)

@@ -1,12 +1,17 @@
-"""Figures for the tools: terrain height maps (more plots join here as the tools grow).
+"""Figures that several packages draw: terrain height maps and traces over them.
 
 Functions draw on a matplotlib Axes given to them and never pick a backend or show a
 window, so the same code serves the command line (Agg, PNG files) and notebooks.
+matplotlib is imported inside the functions, so importing this module stays cheap.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+#: Leg colours of the paper's figures (Figs. 7 to 9), in leg order: red left, green right;
+#: bright front, dark back.
+LEG_COLOURS = ("#ff2020", "#20e020", "#8b0000", "#006400")
 
 
 def plot_heightmap(ax, hm, cmap="terrain", colorbar=True):
@@ -41,11 +46,6 @@ def plot_heightmap(ax, hm, cmap="terrain", colorbar=True):
     if colorbar:
         ax.figure.colorbar(mappable, ax=ax, label="height [m]", shrink=0.8)
     return mappable
-
-
-
-# Leg colours of the paper's Fig. 7: red left, green right; bright front, dark back.
-LEG_COLOURS = ("red", "lime", "darkred", "darkgreen")
 
 
 def plot_walk(ax, hm, body, feet, step_feet=None, title=None):
