@@ -26,7 +26,7 @@ from common.model import standing_pose
 from lcmtypes import joint_command_t, joint_state_t
 from robot_driver.driver import Driver
 from robot_driver.echo_actuators import EchoActuators
-from robot_driver.harness import LcmRecorder, free_udp_port, sim_available, start_driver, start_sim, stop
+from tools.processes import LcmRecorder, free_udp_port, sim_available, start_driver, start_sim, stop
 
 
 def pct(x, q):
@@ -110,6 +110,47 @@ def run_driver_case(backend, driver_rate, seconds, rate_hz=100.0, rt_priority=20
         rec.close()
 
 
+def watchdog_times(repeats=3, rt_priority=20):
+    """The watchdog as the bus sees it (kernel receive stamps): from the first frame of the
+    last command to the first damping frame and to the first limp frame, against the echo
+    peer; [(damping s, limp s)] per repeat. The figures the process tests bound only loosely."""
+    from tools.processes import CanRecorder, commands_on_bus
+    url = f"udpm://239.255.76.67:{free_udp_port()}?ttl=0"
+    port = free_udp_port()
+    table = load_actuators().with_bus(port=port)
+    echo = EchoActuators(table, table.buses["main"].open()).start()
+    canrec = CanRecorder(port)
+    rec = LcmRecorder(url)
+    proc = start_driver(url, port, rt_priority=rt_priority)
+    out = []
+    try:
+        if not rec.wait_for(lambda: (s := rec.last("DRIVER_STATUS")) is not None and all(s.enabled), 30):
+            raise RuntimeError("driver did not enable all actuators")
+        stand = standing_pose()
+        seq = 0
+        for _ in range(repeats):
+            for _ in range(30):
+                rec.publish_command(seq, q=stand)
+                seq += 1
+                time.sleep(0.01)
+            since = time.time()
+            rec.publish_command(seq, q=stand, kp=6.0)     # kp 6: its first frame marks the start
+            seq += 1
+            time.sleep(1.3)
+            cmds = [(t, v) for t, _, v in commands_on_bus(canrec.get()) if t >= since]
+            t_last = min(t for t, v in cmds if abs(v[2] - 6.0) < 0.02)
+            after = [(t, v) for t, v in cmds if t > t_last]
+            t_damp = min(t for t, v in after if v[2] == 0 and v[3] > 0.2)
+            t_limp = min(t for t, v in after if v[2] == 0 and v[3] == 0)
+            out.append((t_damp - t_last, t_limp - t_last))
+    finally:
+        stop(proc)
+        rec.close()
+        canrec.close()
+        echo.close()
+    return out
+
+
 def lcm_loop(seconds, rate_hz=100.0):
     """Bare LCM: publish JOINT_COMMAND, an echo thread republishes a JOINT_STATE."""
     url = f"udpm://239.255.76.67:{free_udp_port()}?ttl=0"
@@ -184,6 +225,7 @@ def main(argv=None) -> int:
         else:
             os.environ["LCM_DEFAULT_URL"] = old_url
     core = core_only()
+    watchdog = watchdog_times(rt_priority=args.rt_priority)
     print(f"JOINT_COMMAND publish -> matching JOINT_STATE, commands at 100 Hz for {args.seconds:g} s per row")
     print(f"machine load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"{'case':<36} {'--rate':>6} {'n':>5} {'miss':>5} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'state Hz':>9}")
@@ -194,6 +236,10 @@ def main(argv=None) -> int:
           f"{pct(core, 99) * 1e3:8.3f} {core.max() * 1e3:8.3f} {'-':>9}")
     if "sim" not in backends:
         print("(sim_bridge not present: no sim rows)")
+    damp, limp = np.array(watchdog).T * 1e3
+    print(f"watchdog (echo peer, bus time stamps, {len(damp)} runs): damping after "
+          f"{damp.min():.1f}-{damp.max():.1f} ms (setting 50), limp after {limp.min():.0f}-{limp.max():.0f} ms "
+          f"(setting 1000)")
     return 0
 
 

@@ -31,7 +31,6 @@ import dataclasses
 import math
 import os
 import re
-import struct
 import subprocess
 import sys
 import tempfile
@@ -116,9 +115,8 @@ class CanClient:
     def __init__(self, port, lcm_url, table):
         import lcm
         from common.config import BusConfig
-        from sim_bridge.__main__ import FastUdpMulticast
-        self.bus = BusConfig("bench", port=port).open()
-        self.io = FastUdpMulticast.probe("main", self.bus)
+        from sim_bridge.canbus import open_batch_bus
+        self.bus = open_batch_bus("bench", BusConfig("bench", port=port))
         self.lc = lcm.LCM(lcm_url)
         self.lc.subscribe("SIM_STATE", self._on_state)
         self.table = table
@@ -127,30 +125,24 @@ class CanClient:
         self._rx: list = []
 
     def _on_state(self, _channel, data):
-        _, self.sim_time = struct.unpack_from(">qd", data, 8)
+        from lcmtypes import sim_state_t
+        self.sim_time = sim_state_t.decode(data).sim_time
 
     def send(self, can_id, data):
-        if self.io is not None:
-            self.io.send(can_id, data)
-        else:
-            import can
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        import can
+        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
 
     def _read(self):
-        if self.io is not None:
-            self._rx.clear()
-            self.io.read(self._rx, 10_000)
-            self.replies += sum(1 for f in self._rx if f[1] == 0)
-        else:
-            while (m := self.bus.recv(0)) is not None:
-                self.replies += m.arbitration_id == 0
+        self._rx.clear()
+        self.bus.read_frames(self._rx, 10_000)
+        self.replies += sum(1 for f in self._rx if f[1] == 0)
 
     def run(self, proc, q, spin=True):
         cmds = standing_commands(self.table, q)
         next_t = None
         fd = self.lc.fileno()
         import select
-        socks = [fd] + ([self.io.sock] if self.io is not None else [])
+        socks = [fd, self.bus.fileno()]
         k = 0
         while True:
             k += 1

@@ -105,21 +105,26 @@ def pack_reply(actuator_id: int, p: float, v: float, t: float, r: ValueRanges) -
     return bytes([actuator_id, pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (ti >> 8), ti & 0xFF])
 
 
-def unpack_reply(data: bytes, r: ValueRanges) -> tuple:
-    """(actuator_id, p, v, t) from a 6-byte reply frame."""
+def reply_codes(data: bytes) -> tuple:
+    """(actuator_id, p, v, torque) of a 6-byte reply as the raw unsigned codes (16, 12, 12 bits)."""
     if len(data) != REPLY_LEN:
         raise ProtocolError(f"reply frame has {len(data)} bytes, expected {REPLY_LEN}")
     d = data
-    pi = (d[1] << 8) | d[2]
-    vi = (d[3] << 4) | (d[4] >> 4)
-    ti = ((d[4] & 0xF) << 8) | d[5]
-    return (d[0], uint_to_float(pi, *r.p, 16), uint_to_float(vi, *r.v, 12), uint_to_float(ti, *r.t, 12))
+    return d[0], (d[1] << 8) | d[2], (d[3] << 4) | (d[4] >> 4), ((d[4] & 0xF) << 8) | d[5]
 
 
-def reply_id(data: bytes) -> int:
-    if len(data) < 1:
-        raise ProtocolError("empty reply frame")
-    return data[0]
+def unpack_reply(data: bytes, r: ValueRanges) -> tuple:
+    """(actuator_id, p, v, t) from a 6-byte reply frame."""
+    aid, pi, vi, ti = reply_codes(data)
+    return (aid, uint_to_float(pi, *r.p, 16), uint_to_float(vi, *r.v, 12), uint_to_float(ti, *r.t, 12))
+
+
+def reply_pinned(data: bytes) -> bool:
+    """True when the reply's position or velocity sits at an end of its encoding range: the
+    firmware clamps before packing, so such a value is not a measurement (an encoder beyond
+    the range, or a fault)."""
+    _, pi, vi, _ = reply_codes(data)
+    return pi in (0, 0xFFFF) or vi in (0, 0xFFF)
 
 
 def classify(data: bytes) -> str:

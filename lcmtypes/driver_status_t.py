@@ -10,11 +10,11 @@ import struct
 class driver_status_t(object):
     """ robot_driver, 10 Hz or more. """
 
-    __slots__ = ["utime", "mode", "watchdog", "enabled", "fault", "frames_sent", "frames_received", "can_errors", "commands_received", "commands_rejected", "commands_late", "garbage_frames", "rate_hz"]
+    __slots__ = ["utime", "mode", "watchdog", "enabled", "fault", "frames_sent", "frames_received", "can_errors", "commands_received", "commands_rejected", "commands_late", "garbage_frames", "rate_hz", "last_rejected"]
 
-    __typenames__ = ["int64_t", "int8_t", "string", "boolean", "int32_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "double"]
+    __typenames__ = ["int64_t", "int8_t", "string", "boolean", "int32_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "double", "string"]
 
-    __dimensions__ = [None, None, None, [12], [12], None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, [12], [12], None, None, None, None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -55,6 +55,12 @@ class driver_status_t(object):
         """ LCM Type: int64_t """
         self.rate_hz = 0.0
         """ LCM Type: double """
+        self.last_rejected = ""
+        """
+        JOINT_STATE rate over the last second
+        LCM Type: string
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -71,6 +77,10 @@ class driver_status_t(object):
         buf.write(struct.pack('>12b', *self.enabled[:12]))
         buf.write(struct.pack('>12i', *self.fault[:12]))
         buf.write(struct.pack(">qqqqqqqd", self.frames_sent, self.frames_received, self.can_errors, self.commands_received, self.commands_rejected, self.commands_late, self.garbage_frames, self.rate_hz))
+        __last_rejected_encoded = self.last_rejected.encode('utf-8')
+        buf.write(struct.pack('>I', len(__last_rejected_encoded)+1))
+        buf.write(__last_rejected_encoded)
+        buf.write(b"\0")
 
     @staticmethod
     def decode(data: bytes):
@@ -91,12 +101,14 @@ class driver_status_t(object):
         self.enabled = [bool(x) for x in struct.unpack('>12b', buf.read(12))]
         self.fault = struct.unpack('>12i', buf.read(48))
         self.frames_sent, self.frames_received, self.can_errors, self.commands_received, self.commands_rejected, self.commands_late, self.garbage_frames, self.rate_hz = struct.unpack(">qqqqqqqd", buf.read(64))
+        __last_rejected_len = struct.unpack('>I', buf.read(4))[0]
+        self.last_rejected = buf.read(__last_rejected_len)[:-1].decode('utf-8', 'replace')
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if driver_status_t in parents: return 0
-        tmphash = (0xbc929b30a001da3e) & 0xffffffffffffffff
+        tmphash = (0x465fbdc4fe109ccd) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

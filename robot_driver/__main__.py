@@ -40,6 +40,38 @@ class DriverError(TrajlibError):
     """The driver cannot start or run (bus, configuration, actuators)."""
 
 
+DEFAULTS = DriverConfig()
+
+#: (flag, DriverConfig field, flag units per field unit, metavar, help): the command line
+#: overrides DriverConfig, whose defaults are the only ones.
+CONFIG_FLAGS = (
+    ("--rate", "rate_hz", 1.0, "HZ", "rounds at least this often, also without commands (the "
+     "firmware goes limp after 50 ms without a frame)"),
+    ("--command-timeout-ms", "command_timeout_s", 1e3, "MS", "no valid command -> damping"),
+    ("--limp-timeout-s", "limp_timeout_s", 1.0, "S", "no valid command -> limp"),
+    ("--max-command-age-ms", "max_command_age_s", 1e3, "MS",
+     "reject JOINT_COMMAND stamped longer ago than this (wall clock)"),
+    ("--damping-kd", "damping_kd", 1.0, "KD", "kd of damping, N m s/rad"),
+    ("--reply-timeout-ms", "reply_timeout_s", 1e3, "MS", "no reply for this long -> FAULT_NO_REPLY"),
+    ("--round-timeout-ms", "round_timeout_s", 1e3, "MS",
+     "publish JOINT_STATE when not all replies came within this"),
+    ("--enable-timeout-ms", "enable_timeout_s", 1e3, "MS",
+     "start-up: wait this long for each actuator's reply to enter-motor-mode"),
+    ("--shutdown-damp-s", "shutdown_damp_s", 1.0, "S",
+     "on SIGINT/SIGTERM send damping for this long before exit motor mode"),
+)
+
+
+def config_from_args(args) -> DriverConfig:
+    """DriverConfig with the flags given on the command line (the others keep their default)."""
+    given = {}
+    for flag, fld, scale, _unit, _text in CONFIG_FLAGS:
+        v = getattr(args, flag.lstrip("-").replace("-", "_"))
+        if v is not None:
+            given[fld] = v / scale
+    return DriverConfig(**given)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="trajlib driver",
@@ -55,25 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--can-port", type=int, help="override the udp_multicast port of every bus")
     ap.add_argument("--zero", action="store_true",
                     help="set the actuators' zero at their current position after enabling (never implicit)")
-    ap.add_argument("--rate", type=float, default=200.0, metavar="HZ",
-                    help="rounds at least this often, also without commands (default 200; the firmware "
-                         "goes limp after 50 ms without a frame)")
-    ap.add_argument("--command-timeout-ms", type=float, default=50.0, help="no valid command -> damping (default 50)")
-    ap.add_argument("--limp-timeout-s", type=float, default=1.0, help="no valid command -> limp (default 1.0)")
-    ap.add_argument("--max-command-age-ms", type=float, default=100.0,
-                    help="reject JOINT_COMMAND stamped longer ago than this (wall clock; default 100)")
-    ap.add_argument("--damping-kd", type=float, default=0.3, help="kd of damping, N m s/rad (default 0.3)")
-    ap.add_argument("--reply-timeout-ms", type=float, default=30.0,
-                    help="no reply for this long -> FAULT_NO_REPLY (default 30)")
-    ap.add_argument("--round-timeout-ms", type=float, default=None,
-                    help="publish JOINT_STATE when not all replies came within this (default 0.8 / rate)")
-    ap.add_argument("--enable-timeout-ms", type=float, default=50.0,
-                    help="start-up: wait this long for each actuator's reply to enter-motor-mode (default 50)")
+    for flag, fld, scale, unit, text in CONFIG_FLAGS:
+        default = getattr(DEFAULTS, fld)
+        shown = "0.8 / rate" if default is None else f"{default * scale:g}"
+        ap.add_argument(flag, type=float, default=None, metavar=unit,
+                        help=f"{text} (default {shown})")
     ap.add_argument("--require-all", action="store_true",
                     help="exit with an error when an actuator does not answer at start-up (default: run, "
                          "report it as FAULT_DISABLED and keep retrying)")
-    ap.add_argument("--shutdown-damp-s", type=float, default=0.3,
-                    help="on SIGINT/SIGTERM send damping for this long before exit motor mode (default 0.3)")
     add_rt_priority_option(ap, "delay the keep-alive")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
     return ap
@@ -86,12 +107,7 @@ class DriverProcess:
         if args.can_interface or args.can_channel or args.can_port:
             table = table.with_bus(args.can_interface, args.can_channel, args.can_port)
         self.table = table
-        cfg = DriverConfig(
-            rate_hz=args.rate, command_timeout_s=args.command_timeout_ms / 1e3,
-            limp_timeout_s=args.limp_timeout_s, max_command_age_s=args.max_command_age_ms / 1e3,
-            damping_kd=args.damping_kd, reply_timeout_s=args.reply_timeout_ms / 1e3,
-            round_timeout_s=None if args.round_timeout_ms is None else args.round_timeout_ms / 1e3)
-        self.core = Driver(table, cfg)
+        self.core = Driver(table, config_from_args(args))
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self.buses = {}       # bus name -> python-can bus (buses on the same wire share one object)
@@ -177,7 +193,7 @@ class DriverProcess:
 
     def enable(self):
         """Enter motor mode actuator by actuator; each must reply within --enable-timeout-ms."""
-        core, wait = self.core, self.args.enable_timeout_ms / 1e3
+        core, wait = self.core, self.core.cfg.enable_timeout_s
         for attempt in range(3):
             missing = [i for i in range(len(core.acts)) if not core.enabled[i]]
             for i in missing:
@@ -215,7 +231,7 @@ class DriverProcess:
 
     def shutdown(self):
         """Damping for --shutdown-damp-s, then exit motor mode."""
-        end = time.monotonic() + self.args.shutdown_damp_s
+        end = time.monotonic() + self.core.cfg.shutdown_damp_s
         period = self.core.cfg.period_s
         while True:
             with self.lock:   # LCM is no longer dispatched: no command can take over again
@@ -263,7 +279,7 @@ class DriverProcess:
         t_stop = None if self.args.duration is None else time.monotonic() + self.args.duration
         next_status = time.monotonic()
         last_faults = None
-        last_rejected, next_reject_log = 0, 0.0
+        last_rejected, next_reject_log, reasons_logged = 0, 0.0, set()
         fd = self.lcm.fileno()
         while not self.stop.is_set():
             now = time.monotonic()
@@ -296,10 +312,18 @@ class DriverProcess:
                     bad = [f"{a.name}: {describe_faults(f)}" for a, f in zip(self.core.acts, faults) if f]
                     log.info("faults: %s", "; ".join(bad) if bad else "none")
                     last_faults = faults
-                if status.commands_rejected != last_rejected and now >= next_reject_log:
-                    log.warning("%d JOINT_COMMAND rejected (%d late) so far; last: %s",
-                                status.commands_rejected, status.commands_late, self.core.last_reject)
-                    last_rejected, next_reject_log = status.commands_rejected, now + 2.0
+                if status.commands_rejected != last_rejected:
+                    with self.lock:
+                        reasons = dict(self.core.c.reject_reasons)
+                    new = sorted(set(reasons) - reasons_logged)
+                    if new or now >= next_reject_log:
+                        # A reason seen for the first time at once, then one summary per 5 s.
+                        log.warning("%d JOINT_COMMAND rejected so far (%s); not acted on; last: %s",
+                                    status.commands_rejected,
+                                    ", ".join(f"{k} {n}" for k, n in sorted(reasons.items())),
+                                    status.last_rejected)
+                        reasons_logged.update(new)
+                        last_rejected, next_reject_log = status.commands_rejected, now + 5.0
         return 0
 
     def close(self):

@@ -4,9 +4,11 @@ JOINT_STATE and DRIVER_STATUS out. No sockets and no clocks: every call takes `n
 
 What it decides (docs/protocols.md, "Robot driver", says why):
 
-- command validation: finite values, a known mode, non-negative gains, a stamp not older
-  than `max_command_age_s` (nor older than the last accepted one); anything else is
-  rejected, counted, and the output goes to damping until the next valid command;
+- command validation: every field of every JOINT_COMMAND before it is acted on: finite
+  numbers, a known mode, gains non-negative and within the actuator's encoding range,
+  utime and seq non-negative, a stamp not older than `max_command_age_s` (nor in the future
+  by as much, nor older than the last accepted one); a bad command is counted with its
+  reason and otherwise treated as no command (the watchdog runs on);
 - the watchdog: no valid command for `command_timeout_s` -> damping, for `limp_timeout_s`
   -> limp; one valid, fresh command resumes control;
 - frames per actuator: joint limits (position, velocity, effort) clamped on the joint side,
@@ -41,23 +43,32 @@ MODE_NAMES = {joint_command_t.MODE_LIMP: "limp", joint_command_t.MODE_PD: "pd", 
 
 @dataclass(frozen=True)
 class DriverConfig:
+    """Every driver setting and its one default (the command line takes them from here)."""
+
     rate_hz: float = 200.0             # rounds at least this often (keep-alive for the 50 ms firmware time-out)
     command_timeout_s: float = 0.050   # no valid command for this long -> damping
     limp_timeout_s: float = 1.0        # ... for this long -> limp
     max_command_age_s: float = 0.100   # JOINT_COMMAND.utime older than this (wall clock) -> rejected as late
-    damping_kd: float = 0.3            # N m s/rad, for damping (watchdog, rejected command, shutdown, e-stop)
+    damping_kd: float = 0.3            # N m s/rad, for damping (watchdog, shutdown, e-stop)
     reply_timeout_s: float = 0.030     # no reply for this long -> FAULT_NO_REPLY
     round_timeout_s: float | None = None   # default 0.8 / rate_hz
     range_tolerance: float = 0.05      # rad beyond the joint limits before FAULT_OUT_OF_RANGE
     enable_retry_s: float = 0.5        # re-send enter-motor-mode to a silent actuator this often
     disable_after_s: float = 1.0       # silent this long -> assume it left motor mode
+    enable_timeout_s: float = 0.050    # start-up: wait this long for each actuator's reply to enter-motor-mode
+    shutdown_damp_s: float = 0.3       # on SIGINT/SIGTERM: damping this long before exit motor mode
 
     def __post_init__(self):
         for name in ("rate_hz", "command_timeout_s", "limp_timeout_s", "max_command_age_s",
-                     "reply_timeout_s", "enable_retry_s", "disable_after_s"):
+                     "reply_timeout_s", "enable_retry_s", "disable_after_s", "enable_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive, got {v}")
+        if self.round_timeout_s is not None and not (math.isfinite(self.round_timeout_s)
+                                                     and self.round_timeout_s > 0):
+            raise ValueError(f"round_timeout_s must be positive, got {self.round_timeout_s}")
+        if not (math.isfinite(self.shutdown_damp_s) and self.shutdown_damp_s >= 0):
+            raise ValueError(f"shutdown_damp_s must be >= 0, got {self.shutdown_damp_s}")
         if self.limp_timeout_s < self.command_timeout_s:
             raise ValueError("limp_timeout_s must not be shorter than command_timeout_s")
         if not (math.isfinite(self.damping_kd) and self.damping_kd > 0):
@@ -96,18 +107,43 @@ class Counters:
     reject_reasons: dict = field(default_factory=dict)
 
 
-def validate_command(cmd, wall_utime: int, max_age_s: float, last_utime: int | None) -> str | None:
-    """None if the command may be applied, else why not ('late: ...' for stamps)."""
-    if cmd.mode not in MODES:
-        return f"mode {cmd.mode} is not 0 (limp), 1 (PD) or 2 (damp)"
-    for name in ("q_des", "qd_des", "kp", "kd", "tau_ff"):
-        a = np.asarray(getattr(cmd, name), dtype=float)
+COMMAND_ARRAYS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
+
+
+def validate_command(cmd, wall_utime: int, max_age_s: float, last_utime: int | None,
+                     kp_max=None, kd_max=None) -> str | None:
+    """None if the command may be applied, else why not, as "reason: detail" (the reason
+    is what DRIVER_STATUS counts by; 'late' for stamps). kp_max/kd_max: per-joint upper
+    ends of the actuators' gain ranges (None: not checked)."""
+    mode = cmd.mode
+    if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or mode not in MODES:
+        return f"mode: {mode!r} is not 0 (limp), 1 (PD) or 2 (damp)"
+    for name in ("utime", "seq"):
+        v = getattr(cmd, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            return f"{name}: {v!r} is not a non-negative integer"
+    arrays = {}
+    for name in COMMAND_ARRAYS:
+        try:
+            a = np.asarray(getattr(cmd, name), dtype=float)
+        except (TypeError, ValueError):
+            return f"type: {name} is not an array of numbers"
         if a.shape != (N_JOINTS,):
-            return f"{name} has {a.size} values, expected {N_JOINTS}"
-        if not np.all(np.isfinite(a)):
-            return f"{name} has non-finite values"
-    if np.any(np.asarray(cmd.kp) < 0) or np.any(np.asarray(cmd.kd) < 0):
-        return "negative gains"
+            return f"shape: {name} has {a.size} values, expected {N_JOINTS}"
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            return f"non-finite: {name}[{bad[0]}] = {a[bad[0]]}"
+        arrays[name] = a
+    for name, hi in (("kp", kp_max), ("kd", kd_max)):
+        a = arrays[name]
+        bad = np.flatnonzero(a < 0)
+        if bad.size:
+            return f"negative gain: {name}[{bad[0]}] = {a[bad[0]]:g}"
+        if hi is not None:
+            bad = np.flatnonzero(a > hi)
+            if bad.size:
+                return (f"gain out of range: {name}[{bad[0]}] = {a[bad[0]]:g} "
+                        f"(actuator range up to {hi[bad[0]]:g})")
     age = (wall_utime - cmd.utime) * 1e-6
     if age > max_age_s:
         return f"late: stamped {age * 1e3:.0f} ms ago (bound {max_age_s * 1e3:.0f} ms)"
@@ -145,8 +181,10 @@ class Driver:
         self._cmd_frames = None        # its frames, packed once
         self._cmd_time = -math.inf     # monotonic arrival of the last valid command
         self._cmd_utime = None
-        self._rejected_hold = False    # a rejected command -> damping until the next valid one
+        self._hold_until_fresh = False # after an e-stop release: damping until the next valid command
         self.last_reject = ""
+        self.kp_max = np.array([a.ranges.kp[1] for a in self.acts], float)
+        self.kd_max = np.array([a.ranges.kd[1] for a in self.acts], float)
         self.out_mode = joint_command_t.MODE_LIMP
         self.watchdog = "limp"
         self._round_open = False
@@ -217,7 +255,7 @@ class Driver:
         age = now - self._cmd_time
         if age > self.cfg.limp_timeout_s:
             self.watchdog, self.out_mode = "limp", joint_command_t.MODE_LIMP
-        elif self.estop or self._rejected_hold or age > self.cfg.command_timeout_s:
+        elif self.estop or self._hold_until_fresh or age > self.cfg.command_timeout_s:
             self.watchdog, self.out_mode = "damping", joint_command_t.MODE_DAMP
         else:
             self.watchdog, self.out_mode = "ok", self._cmd.mode
@@ -267,26 +305,27 @@ class Driver:
     # ---- inputs --------------------------------------------------------------------------
 
     def on_command(self, cmd, now: float, wall_utime: int) -> list:
-        """A JOINT_COMMAND arrived: the frames to send now (a new round), [] if none."""
+        """A JOINT_COMMAND arrived: the frames to send now (a new round), [] if none. A
+        rejected command is counted and changes nothing else: as if it had not come."""
         self.c.commands_received += 1
         if self.estop:
-            why = "e-stop active"
+            why = "e-stop: active"
         else:
-            why = validate_command(cmd, wall_utime, self.cfg.max_command_age_s, self._cmd_utime)
+            why = validate_command(cmd, wall_utime, self.cfg.max_command_age_s, self._cmd_utime,
+                                   self.kp_max, self.kd_max)
         if why is not None:
             self.c.commands_rejected += 1
-            if why.startswith("late"):
+            key = why.split(":")[0]
+            if key == "late":
                 self.c.commands_late += 1
-            key = why.split(":")[0] if why.startswith("late") else why
             self.c.reject_reasons[key] = self.c.reject_reasons.get(key, 0) + 1
-            self._rejected_hold = True
             self.last_reject = why
-        else:
-            self._cmd = cmd
-            self._cmd_frames = self.frames_for(cmd)
-            self._cmd_time = now
-            self._cmd_utime = cmd.utime
-            self._rejected_hold = False
+            return []
+        self._cmd = cmd
+        self._cmd_frames = self.frames_for(cmd)
+        self._cmd_time = now
+        self._cmd_utime = cmd.utime
+        self._hold_until_fresh = False
         self._update_watchdog(now)
         if not self.started:
             return []
@@ -299,7 +338,7 @@ class Driver:
         if not changed:
             return []
         if not stop:
-            self._rejected_hold = True   # control resumes with the next fresh command, not the held one
+            self._hold_until_fresh = True   # control resumes with the next fresh command, not the held one
         self._update_watchdog(now)
         return self._open_round(now, self._current_frames()) if self.started else []
 
@@ -344,12 +383,7 @@ class Driver:
             return
         a = self.acts[i]
         _, p, v, t = mp.unpack_reply(data, a.ranges)
-        pi = (data[1] << 8) | data[2]
-        vi = (data[3] << 4) | (data[4] >> 4)
-        # The firmware clamps before packing: a value pinned at the end of its range is not
-        # a measurement (encoder beyond the range, or a fault), so the joint is flagged.
-        pinned = pi in (0, 0xFFFF) or vi in (0, 0xFFF)
-        self.raw_fault[i] = FAULT_ACTUATOR if pinned else 0
+        self.raw_fault[i] = FAULT_ACTUATOR if mp.reply_pinned(data) else 0
         self.q[i] = a.from_motor(p)
         self.qd[i] = a.direction * v
         self.tau[i] = a.direction * t
@@ -417,6 +451,7 @@ class Driver:
         msg.frames_sent, msg.frames_received, msg.can_errors = c.frames_sent, c.frames_received, c.can_errors
         msg.commands_received, msg.commands_rejected = c.commands_received, c.commands_rejected
         msg.commands_late, msg.garbage_frames = c.commands_late, c.garbage_frames
+        msg.last_rejected = self.last_reject
         msg.rate_hz = self.state_rate(now)
         return msg
 

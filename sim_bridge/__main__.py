@@ -2,9 +2,10 @@
 
 Stands in for the robot and the motion-capture system: 12 emulated MIT-mode actuators on a
 python-can bus (default udp_multicast on loopback), the body pose as MAVLink ATT_POS_MOCAP
-over UDP (default 127.0.0.1:14551), and ground truth SIM_STATE on LCM (tests and tools
-only). The functional core is sim_bridge.core.SimCore; this shell owns the sockets, the
-clock and the signals. See docs/sim.md.
+over UDP (default: where the mocap bridge listens, common.config.DEFAULT_MAVLINK), and
+ground truth SIM_STATE on LCM (tests and tools only). The functional core is
+sim_bridge.core.SimCore; this shell owns the sockets, the clock and the signals. See
+docs/sim.md.
 """
 
 from __future__ import annotations
@@ -22,9 +23,12 @@ import sys
 import threading
 import time
 
+from common.config import DEFAULT_MAVLINK_HOST, REPO_ROOT
 from common.errors import TrajlibError
-from common.mit_protocol import HOST_ID
 from common.logs import setup_logging
+
+from .canbus import BatchUdpMulticastBus, open_batch_bus
+from .config import DEFAULT_SIM_CONFIG, SimConfig
 
 log = logging.getLogger("sim_bridge")
 
@@ -44,20 +48,24 @@ The robot starts standing at --start, held there until the first command frame
 
 
 def parse_args(argv):
+    # Defaults live in sim_bridge.config (SimConfig, overridden by --config); a flag left out
+    # is None and leaves the configured value alone.
+    d = SimConfig()
     ap = argparse.ArgumentParser(prog="trajlib sim", description=DESCRIPTION,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--terrain", default="flat", help="terrain spec (docs/terrain.md): a board, "
                     "a course 'flat,rocks1,...', 'real:B' or a .npz/.mat file (default flat)")
     ap.add_argument("--terrain-dir", help="folder of the real boards (default $TRAJLIB_TERRAIN_DIR)")
     ap.add_argument("--start", default=None, metavar="X,Y,YAW",
-                    help="start pose on the terrain (default 0.3,<terrain y centre>,0)")
+                    help=f"start pose on the terrain (default {d.start.x:g},<terrain y centre>,"
+                         f"{d.start.yaw:g}: [start] of --config)")
     ap.add_argument("--actuators", default=None, help="actuator table (default config/actuators.toml)")
     ap.add_argument("--can-interface", help="python-can interface (udp_multicast, socketcan, virtual)")
     ap.add_argument("--can-channel", help="python-can channel (multicast group, can0, ...)")
     ap.add_argument("--can-port", type=int, help="udp_multicast port")
     ap.add_argument("--can-timeout-ms", type=float, help="firmware CAN time-out (default from the table)")
     ap.add_argument("--mavlink-out", default=None, metavar="HOST:PORT",
-                    help="where ATT_POS_MOCAP goes (default 127.0.0.1:14551)")
+                    help=f"where ATT_POS_MOCAP goes (default {d.mocap.host}:{d.mocap.port})")
     ap.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --mavlink-out")
     ap.add_argument("--mocap-rate", type=float, metavar="HZ")
     ap.add_argument("--mocap-latency", type=float, metavar="S")
@@ -69,13 +77,17 @@ def parse_args(argv):
     ap.add_argument("--dead-actuator", action="append", default=[], metavar="NAME_OR_INDEX",
                     help="an actuator that neither hears nor replies (repeatable)")
     ap.add_argument("--dead-after", type=float, metavar="S",
-                    help="sim time at which the --dead-actuator ones stop (default 0: from the start)")
-    ap.add_argument("--speed", type=float, help="1.0 real time (default), 0 as fast as possible")
+                    help="sim time at which the --dead-actuator ones stop "
+                         f"(default {d.faults.dead_after:g}: from the start)")
+    ap.add_argument("--speed", type=float,
+                    help=f"1.0 real time, 0 as fast as possible (default {d.pacing.speed:g})")
     ap.add_argument("--duration", type=float, metavar="S", help="stop after this much sim time")
-    ap.add_argument("--sim-state-rate", type=float, metavar="HZ", help="SIM_STATE rate (200)")
+    ap.add_argument("--sim-state-rate", type=float, metavar="HZ",
+                    help=f"SIM_STATE rate (default {d.sim_state.rate_hz:g})")
     ap.add_argument("--no-hold", action="store_true", help="do not hold the robot until the first command")
     ap.add_argument("--seed", type=int, help="seed of noise and faults")
-    ap.add_argument("--config", default=None, help="simulator configuration (config/sim_bridge.toml)")
+    ap.add_argument("--config", default=None,
+                    help=f"simulator configuration (default {DEFAULT_SIM_CONFIG.relative_to(REPO_ROOT)})")
     ap.add_argument("--snapshot", metavar="PNG", help="render the start pose to this PNG and carry on")
     return ap.parse_args(argv)
 
@@ -83,7 +95,7 @@ def parse_args(argv):
 def mavlink_destination(text: str, allow_remote: bool):
     """Where ATT_POS_MOCAP goes: resolved, and on this machine unless allow_remote."""
     from common.config import parse_hostport
-    host, port = parse_hostport(text, "--mavlink-out", default_host="127.0.0.1")
+    host, port = parse_hostport(text, "--mavlink-out", default_host=DEFAULT_MAVLINK_HOST)
     try:
         addr = socket.gethostbyname(host)
     except OSError as e:
@@ -99,7 +111,7 @@ def build(args):
     from common.config import load_actuators
     from common.terrain import load_terrain
 
-    from .config import DEFAULT_SIM_CONFIG, actuator_index, load_sim_config
+    from .config import actuator_index, load_sim_config
     from .core import SimCore
 
     cfg = load_sim_config(args.config or DEFAULT_SIM_CONFIG)
@@ -120,7 +132,6 @@ def build(args):
     table = load_actuators(args.actuators) if args.actuators else load_actuators()
     table = table.with_bus(args.can_interface, args.can_channel, args.can_port)
     terrain = load_terrain(args.terrain, args.terrain_dir)
-    start = (0.3, None, 0.0)
     if args.start:
         try:
             parts = [float(v) for v in args.start.split(",")]
@@ -128,94 +139,10 @@ def build(args):
                 raise ValueError
         except ValueError:
             raise TrajlibError(f"--start {args.start!r}: expected X,Y,YAW (metres, radians)") from None
-        start = tuple(parts)
-    core = SimCore(terrain, table, cfg, start)
+        x, y, yaw = parts
+        cfg = cfg.replace("start", x=x, y=y, yaw=yaw)
+    core = SimCore(terrain, table, cfg)
     return core, (host, port)
-
-
-class FastUdpMulticast:
-    """The receive and reply path of one python-can udp_multicast bus without python-can's
-    per-frame machinery (select + recvmsg + timestamp ancillary data + Message objects per
-    frame, a receive thread and a queue): the bus's own socket, non-blocking, read dry by
-    the main loop between physics steps, each datagram decoded with the same msgpack
-    layout as can.interfaces.udp_multicast.utils.unpack_message; replies packed as
-    pack_message packs a can.Message(arbitration_id=0, data=reply, is_extended_id=False).
-
-    `probe(bus)` returns None when the bus is not a udp_multicast bus of the expected shape
-    (another python-can version or interface): the shell then uses python-can's recv in a
-    thread, as for socketcan and virtual buses."""
-
-    MAX = 4096
-
-    def __init__(self, name, bus, sock, dest):
-        import msgpack
-        self.name, self.bus, self.sock, self.dest = name, bus, sock, dest
-        self._unpack = msgpack.unpackb
-        self._pack = msgpack.packb
-        sock.setblocking(False)
-        # A 6-byte reply to the host packs to prefix + data + suffix: replies are built by
-        # concatenation, and replies heard back (ours on a multicast bus, or any other
-        # sender's of the same layout) are recognised without decoding.
-        marker = bytes([0xA5, 0x5A, 0xC3, 0x3C, 0x96, 0x69])
-        packed = self._packed(0, marker)
-        i = packed.find(marker)
-        assert i > 0 and packed.count(marker) == 1
-        self._reply_prefix, self._reply_suffix = packed[:i], packed[i + len(marker):]
-        self._reply_len = len(packed)
-        self._host_frame = (name, HOST_ID, b"", False, False, False)
-
-    def _packed(self, arb_id, data):
-        return self._pack({
-            "timestamp": 0.0, "arbitration_id": arb_id, "is_extended_id": False,
-            "is_remote_frame": False, "is_error_frame": False, "channel": None,
-            "dlc": len(data), "data": data, "is_fd": False, "bitrate_switch": False,
-            "error_state_indicator": False}, use_bin_type=True)
-
-    @classmethod
-    def probe(cls, name, bus):
-        mc = getattr(bus, "_multicast", None)
-        sock = getattr(mc, "_socket", None)
-        dest = getattr(mc, "_send_destination", None)
-        if type(bus).__name__ != "UdpMulticastBus" or not isinstance(sock, socket.socket) or not dest:
-            return None
-        try:
-            import msgpack  # noqa: F401  (python-can's udp_multicast needs it anyway)
-        except ImportError:
-            return None
-        return cls(name, bus, sock, dest)
-
-    def read(self, out: list, limit: int) -> int:
-        """Append up to `limit` frames that have arrived as (bus, id, data, ext, rtr, err)."""
-        recv, unpack, name, n = self.sock.recv, self._unpack, self.name, 0
-        prefix, suffix, rlen, host = self._reply_prefix, self._reply_suffix, self._reply_len, self._host_frame
-        while n < limit:
-            try:
-                raw = recv(self.MAX)
-            except (BlockingIOError, InterruptedError):
-                break
-            n += 1
-            if len(raw) == rlen and raw.startswith(prefix) and raw.endswith(suffix):
-                out.append(host)      # a reply to the host: counted and ignored by the core
-                continue
-            try:
-                m = unpack(raw, raw=False)
-                if m.get("is_fd"):
-                    continue          # what UdpMulticastBus does with FD frames (fd=False)
-                out.append((name, m["arbitration_id"], bytes(m["data"]), m["is_extended_id"],
-                            m["is_remote_frame"], m["is_error_frame"]))
-            except Exception:         # not a python-can datagram: a malformed frame
-                out.append((name, -1, b"", False, False, True))
-        return n
-
-    def send(self, arb_id: int, data: bytes):
-        """A standard-id data frame, as python-can's pack_message of a can.Message."""
-        self.sock.sendto(self._packed(arb_id, data), self.dest)
-
-    def send_reply(self, data: bytes):
-        if len(data) == 6:
-            self.sock.sendto(self._reply_prefix + data + self._reply_suffix, self.dest)
-        else:
-            self.send(HOST_ID, data)
 
 
 class Shell:
@@ -242,20 +169,22 @@ class Shell:
         self.threads = []
         for name, bc in core.actuators.table.buses.items():
             try:
-                self.buses[name] = bc.open()
+                self.buses[name] = open_batch_bus(name, bc) or bc.open()
             except Exception:
                 # Nothing half-open is left behind: the buses opened so far, the MAVLink
                 # socket and LCM are closed before the error (which names the bus) goes up.
                 self.close()
                 raise
-        fast = {name: FastUdpMulticast.probe(name, bus) for name, bus in self.buses.items()}
-        if os.environ.get("TRAJLIB_SIM_CAN_THREADS") or not all(fast.values()):
-            fast = {}          # python-can recv in a thread per bus, frames through a queue
-        self.fast = fast
-        self._socks = [f.sock for f in fast.values()]
-        self.threads = [] if fast else [
+        # Batch reads between physics steps where every bus offers them; otherwise python-can's
+        # recv in a thread per bus (socketcan, virtual), frames through a queue.
+        batch = all(isinstance(b, BatchUdpMulticastBus) for b in self.buses.values())
+        self.batch = dict(self.buses) if batch else {}
+        self._fds = [b.fileno() for b in self.batch.values()]
+        self.threads = [] if batch else [
             threading.Thread(target=self._receive, args=(name, bus), daemon=True, name=f"can:{name}")
             for name, bus in self.buses.items()]
+        from lcmtypes import sim_state_t
+        self._state_msg = sim_state_t()
         self.sent_mocap = self.sent_states = 0
         self.send_errors = 0
 
@@ -277,9 +206,9 @@ class Shell:
 
     def _send_reply(self, name, data):
         try:
-            f = self.fast.get(name)
-            if f is not None:
-                f.send_reply(data)
+            b = self.batch.get(name)
+            if b is not None:
+                b.send_reply(data)
             else:
                 import can
                 self.buses[name].send(can.Message(arbitration_id=0, data=data, is_extended_id=False))
@@ -297,9 +226,9 @@ class Shell:
         sim time; the number handled."""
         limit = self.DRAIN_LIMIT if limit is None else limit
         frames: list = []
-        if self.fast:
-            for f in self.fast.values():
-                f.read(frames, limit - len(frames))
+        if self.batch:
+            for b in self.batch.values():
+                b.read_frames(frames, limit - len(frames))
         else:
             inbox = self.inbox
             while len(frames) < limit:
@@ -315,9 +244,9 @@ class Shell:
         """Block until a frame may have arrived or `timeout` passed (paced mode)."""
         if timeout <= 0:
             return
-        if self.fast:
+        if self.batch:
             try:
-                select.select(self._socks, [], [], timeout)
+                select.select(self._fds, [], [], timeout)
             except InterruptedError:
                 pass
         else:
@@ -329,18 +258,16 @@ class Shell:
 
     def _publish(self):
         core = self.core
-        if core._mocap_out:
-            for pkt in core.pop_mocap():
-                try:
-                    self.udp.sendto(self.mav.encode(pkt), self.mav_addr)
-                    self.sent_mocap += 1
-                except OSError as e:
-                    self.send_errors += 1
-                    log.warning("MAVLink send failed: %s", e)
-        if core._states:
-            for s in core.pop_states():
-                self.lcm.publish("SIM_STATE", s)        # StateSample.encode: the LCM bytes
-                self.sent_states += 1
+        for pkt in core.pop_mocap():
+            try:
+                self.udp.sendto(self.mav.encode(pkt), self.mav_addr)
+                self.sent_mocap += 1
+            except OSError as e:
+                self.send_errors += 1
+                log.warning("MAVLink send failed: %s", e)
+        for s in core.pop_states():
+            self.lcm.publish("SIM_STATE", s.to_lcm(self._state_msg))   # one message, refilled
+            self.sent_states += 1
 
     # -- loop ---------------------------------------------------------------------
 
@@ -355,7 +282,7 @@ class Shell:
                  core.terrain.name or "?", core.start_pose.body.pos.round(3).tolist(), dt,
                  speed or "max", ", ".join(f"{b.interface}:{b.channel}:{b.port}"
                                            for b in core.actuators.table.buses.values()),
-                 "" if self.fast else " (receive threads)", *self.mav_addr, self.lcm.url)
+                 "" if self.batch else " (receive threads)", *self.mav_addr, self.lcm.url)
         wall0 = time.monotonic()
         cpu0 = time.process_time()
         sim0 = core.time

@@ -90,9 +90,6 @@ class ActuatorBank:
         p = self.faults.can_drop
         return p > 0.0 and self.rng.random() < p
 
-    def motor_position(self, q) -> np.ndarray:
-        return self.direction * (np.asarray(q, float) - self.zero_offset)
-
     # -- frames --------------------------------------------------------------------
 
     def handle_frame(self, bus: str, arb_id: int, data: bytes, t: float, q, qd,

@@ -14,12 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from common.config import CONFIG_DIR, read_toml
+from common.config import CONFIG_DIR, DEFAULT_MAVLINK_HOST, DEFAULT_MAVLINK_PORT, read_toml
 from common.errors import ConfigError
 from common.frames import MocapFrame, Pose
 from common.model import JOINT_NAMES
 
 DEFAULT_SIM_CONFIG = CONFIG_DIR / "sim_bridge.toml"
+
+#: Fields whose default None means "taken from elsewhere", numbers when set.
+_OPTIONAL_NUMBERS = {"timeout_ms", "y"}
 
 
 @dataclass(frozen=True)
@@ -66,10 +69,22 @@ class ActuatorsConfig:
 
 @dataclass(frozen=True)
 class StartConfig:
+    x: float = 0.3
+    y: float | None = None              # None: the terrain's y centre
+    yaw: float = 0.0
     height_offset: float = 0.0
     hold: bool = True
 
+    @property
+    def pose(self) -> tuple:
+        """(x, y, yaw) as SimCore takes it."""
+        return (self.x, self.y, self.yaw)
+
     def check(self, src):
+        _finite(src, "start.x", self.x)
+        if self.y is not None:
+            _finite(src, "start.y", self.y)
+        _finite(src, "start.yaw", self.yaw)
         _finite(src, "start.height_offset", self.height_offset)
 
 
@@ -83,8 +98,8 @@ class MocapConfig:
     noise_rot: float = 0.0
     dropout: float = 0.0
     dropout_frames: int = 1
-    host: str = "127.0.0.1"
-    port: int = 14551
+    host: str = DEFAULT_MAVLINK_HOST
+    port: int = DEFAULT_MAVLINK_PORT
     system_id: int = 1
     component_id: int = 197
 
@@ -205,7 +220,7 @@ def _coerce(src, where, f: dataclasses.Field, value):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise TypeError("expected an integer")
             return value
-        if isinstance(default, float) or (default is None and f.name == "timeout_ms"):
+        if isinstance(default, float) or (default is None and f.name in _OPTIONAL_NUMBERS):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise TypeError("expected a number")
             return float(value)

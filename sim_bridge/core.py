@@ -16,7 +16,7 @@ instant are equal and comparable with receive times.
 from __future__ import annotations
 
 import logging
-import struct
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -44,49 +44,34 @@ class StateSample:
     utime: int
     state: WorldState
 
-    def to_lcm(self):
+    def to_lcm(self, msg=None):
+        """The sim_state_t of this sample; fills `msg` (a sim_state_t to reuse) if given."""
         from lcmtypes import sim_state_t
         s = self.state
-        m = sim_state_t()
+        m = sim_state_t() if msg is None else msg
         m.utime = self.utime
         m.sim_time = s.time
         m.pos, m.quat, m.vel, m.omega = s.pos.tolist(), s.quat.tolist(), s.vel.tolist(), s.omega.tolist()
         m.q, m.qd, m.tau = s.q.tolist(), s.qd.tolist(), s.tau.tolist()
         m.foot_pos = s.foot_pos.tolist()
         m.foot_force = s.foot_force.tolist()
-        m.contact = [bool(c) for c in s.contact]
+        m.contact = np.asarray(s.contact, dtype=bool).tolist()
         return m
 
     def encode(self) -> bytes:
-        """The LCM bytes of to_lcm() (sim_state_t.encode), without building the message:
-        fingerprint, utime, sim_time, then the doubles in field order, contact as int8."""
-        s = self.state
-        return b"".join((_sim_state_fingerprint(), _HEAD.pack(self.utime, s.time), np.concatenate(
-            (s.pos, s.quat, s.vel, s.omega, s.q, s.qd, s.tau, np.ravel(s.foot_pos),
-             np.ravel(s.foot_force))).astype(">f8").tobytes(),
-            np.asarray(s.contact, dtype=bool).astype(np.int8).tobytes()))
-
-
-_HEAD = struct.Struct(">qd")
-_FP = []
-
-
-def _sim_state_fingerprint() -> bytes:
-    if not _FP:
-        from lcmtypes import sim_state_t
-        _FP.append(sim_state_t._get_packed_fingerprint())
-    return _FP[0]
+        """The LCM bytes (lcm-gen's sim_state_t.encode of to_lcm())."""
+        return self.to_lcm().encode()
 
 
 class SimCore:
     def __init__(self, terrain: HeightMap, table: ActuatorTable, cfg: SimConfig,
-                 start: tuple = (0.3, None, 0.0), stamp: Callable[[float], int] = sim_time_us,
+                 start: tuple | None = None, stamp: Callable[[float], int] = sim_time_us,
                  record_states: bool = True):
         self.cfg = cfg
         self.record_states = record_states     # SIM_STATE samples (a harness may read state() itself)
         self.terrain = terrain
         self.robot = load_model()
-        x, y, yaw = start
+        x, y, yaw = cfg.start.pose if start is None else start
         if y is None:
             y = 0.5 * (terrain.extent[2] + terrain.extent[3])
         self.start_pose: StartPose = standing_start(terrain, float(x), float(y), float(yaw),
@@ -111,15 +96,15 @@ class SimCore:
         self._next_state = 0
         self._states: list = []
         self._mocap_out: list = []
-        self._mocap_queue = self.mocap._queue
-        self._next_mocap_time = self._next_state_time = 0.0
+        self._next_output = 0.0               # sim time of the next mocap sample, packet or SIM_STATE
         self.world.reset(self.start_pose, hold=cfg.start.hold)
         self._pre_step_outputs()
 
     @classmethod
-    def build(cls, terrain="flat", start=(0.3, None, 0.0), actuators=None, config=None,
+    def build(cls, terrain="flat", start=None, actuators=None, config=None,
               terrain_dir=None, **kw) -> "SimCore":
-        """Convenience: terrain spec or HeightMap, actuator table path, config path or object."""
+        """Convenience: terrain spec or HeightMap, start (x, y or None, yaw; default the
+        config's [start]), actuator table path, config path or object."""
         hm = terrain if isinstance(terrain, HeightMap) else load_terrain(terrain, terrain_dir)
         table = actuators if isinstance(actuators, ActuatorTable) else \
             load_actuators(actuators) if actuators else load_actuators()
@@ -167,20 +152,18 @@ class SimCore:
         world, acts = self.world, self.actuators
         data = world.data
         q, qd = world.joint_views()
+        live = world.views_are_live
         pd_every = self.pd_every
         outputs = self._pre_step_outputs
         for _ in range(n):
             if self.steps % pd_every == 0:
-                if not world._views:
+                if not live:
                     q, qd = world.joint_views()
                 world.set_torque(acts.update(data.time, q, qd))
             world.step()
             self.steps += 1
-            t = data.time
-            # Cheap tests first: a sample or a packet is due only every few steps.
-            if (t + 1e-9 >= self._next_mocap_time
-                    or (self._mocap_queue and self._mocap_queue[0].due_time <= t + 1e-9)
-                    or (t + 1e-9 >= self._next_state_time and self.record_states)):
+            # Cheap test first: a sample or a packet is due only every few steps.
+            if data.time + 1e-9 >= self._next_output:
                 outputs()
 
     def _pre_step_outputs(self):
@@ -191,18 +174,15 @@ class SimCore:
         if mocap.due(t):
             stamp = self.stamp(t)
             mocap.sample(t, self.world.body_pose(), stamp)
-        if mocap._queue and mocap._queue[0].due_time <= t + 1e-9:
+        if mocap.next_due_time() <= t + 1e-9:
             self._mocap_out.extend(mocap.pop_ready(t))
         if self.record_states and t + 1e-9 >= self._next_state * self.state_period:
             while self._next_state * self.state_period <= t + 1e-9:
                 self._next_state += 1
             self._states.append(StateSample(self.stamp(t) if stamp is None else stamp,
                                             self.world.state()))
-        self._next_mocap_time = mocap.next_sample_time()
-        self._next_state_time = self._next_state * self.state_period
-
-    def run_for(self, duration: float):
-        self.step(max(0, int(round(duration / self.dt))))
+        self._next_output = min(mocap.next_sample_time(), mocap.next_due_time(),
+                                self._next_state * self.state_period if self.record_states else math.inf)
 
     def pop_mocap(self) -> list:
         out, self._mocap_out = self._mocap_out, []

@@ -53,36 +53,10 @@ class MocapEmulator:
         self._queue: deque = deque()
         self._drop_left = 0
         self.sampled = self.dropped = self.sent = 0
-        # The mocap frame's inverse, once (world -> mocap z-up), as floats for the scalar
-        # conversion in _to_ned.
-        inv = self.frame.origin.inverse()
-        self._inv_R = [float(v) for v in inv.R.ravel()]
-        self._inv_p = [float(v) for v in inv.pos]
-        self._inv_q = [float(v) for v in inv.quat]
 
-    def _to_ned(self, body: Pose):
-        """common.frames.MocapFrame.world_to_ned on plain floats (100 times a second of sim
-        time: numpy on 3- and 4-vectors costs several times more); (pos, quat) lists."""
-        x, y, z = (float(v) for v in body.pos)
-        bw, bx, by, bz = (float(v) for v in body.quat)
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._inv_R
-        px, py, pz = self._inv_p
-        lx = r0 * x + r1 * y + r2 * z + px
-        ly = r3 * x + r4 * y + r5 * z + py
-        lz = r6 * x + r7 * y + r8 * z + pz
-        aw, ax, ay, az = self._inv_q
-        w = aw * bw - ax * bx - ay * by - az * bz
-        qx = aw * bx + ax * bw + ay * bz - az * by
-        qy = aw * by - ax * bz + ay * bw + az * bx
-        qz = aw * bz + ax * by - ay * bx + az * bw
-        n = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
-        if n == 0 or not math.isfinite(n):
-            raise ValueError(f"body quaternion {body.quat!r} cannot be normalised")
-        # (0, 1, 0, 0) q (0, 1, 0, 0) = (-w, -x, y, z): the pi rotation about x to NED.
-        w, qx, qy, qz = -w / n, -qx / n, qy / n, qz / n
-        if w < 0:
-            w, qx, qy, qz = -w, -qx, -qy, -qz
-        return [lx, -ly, -lz], [w, qx, qy, qz]
+    def next_due_time(self) -> float:
+        """Sim time at which the oldest queued packet is due (inf when none is queued)."""
+        return self._queue[0].due_time if self._queue else math.inf
 
     def next_sample_time(self) -> float:
         return self._k * self.period
@@ -104,8 +78,8 @@ class MocapEmulator:
             self._drop_left = c.dropout_frames - 1
             self.dropped += 1
             return None
-        pos, q = self._to_ned(body)
-        pos, q = np.array(pos), np.array(q)
+        ned = self.frame.world_to_ned(body)
+        pos, q = ned.pos, ned.quat
         if c.noise_pos > 0:
             pos = pos + self.rng.normal(0.0, c.noise_pos, 3)
         if c.noise_rot > 0:

@@ -352,6 +352,16 @@ class World:
         d = self.data
         return d.qpos[self.jm.qpos], d.qvel[self.dofs]
 
+    @property
+    def leg_of_geom(self) -> np.ndarray:
+        """Per MuJoCo geom, the leg (0..3) it belongs to, -1 for the body and the terrain."""
+        return self._leg_of_geom
+
+    @property
+    def views_are_live(self) -> bool:
+        """Whether joint_views() returns live views into MjData (else copies, to re-read)."""
+        return self._views
+
     def joint_views(self):
         """(q, qd) as live views into MjData where possible (no copies): read them at
         once, they change with the next step."""

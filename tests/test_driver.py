@@ -95,23 +95,76 @@ def test_limp_and_damp_modes():
     assert all(abs(kd - 0.3) < 1e-3 and kp == 0 for _, _, kp, kd, _ in damp0)
 
 
-@pytest.mark.parametrize("field,value", [("q_des", math.nan), ("qd_des", math.inf), ("kp", -math.inf),
-                                         ("kd", math.nan), ("tau_ff", math.nan), ("kp", -1.0)])
-def test_bad_values_rejected_and_damped(field, value):
-    d = started_driver()
-    d.on_command(command(0.01), 0.01, wall(0.01))
-    bad = command(0.02)
-    arr = list(getattr(bad, field))
-    arr[5] = value
-    setattr(bad, field, arr)
-    frames = d.on_command(bad, 0.02, wall(0.02))
-    assert d.c.commands_rejected == 1 and d.c.commands_late == 0
-    assert d.watchdog == "damping"
+BAD_FIELDS = [("q_des", 5, math.nan, "non-finite"), ("qd_des", 5, math.inf, "non-finite"),
+              ("kp", 5, -math.inf, "non-finite"), ("kd", 5, math.nan, "non-finite"),
+              ("tau_ff", 5, math.nan, "non-finite"), ("kp", 5, -1.0, "negative gain"),
+              ("kd", 0, -0.1, "negative gain"),
+              ("kp", 5, 50.5, "gain out of range"),        # the hip's kp range is 0..50
+              ("kd", 7, 2.5, "gain out of range")]         # kd range 0..2
+
+
+def bad_command(now, field, index=None, value=None):
+    c = command(now)
+    if index is None:
+        setattr(c, field, value)
+    else:
+        arr = list(getattr(c, field))
+        arr[index] = value
+        setattr(c, field, arr)
+    return c
+
+
+def assert_treated_as_no_command(d, good_frames, bad, t_bad, reason):
+    """The bad command is counted and changes nothing: the last valid command's frames keep
+    going out, the watchdog damps and then goes limp as without commands."""
+    n = d.c.commands_rejected
+    assert d.on_command(bad, t_bad, wall(t_bad)) == []
+    assert d.c.commands_rejected == n + 1 and d.c.commands_late == 0
+    assert d.last_reject.startswith(reason + ":"), d.last_reject
+    assert d.c.reject_reasons[reason] >= 1
+    assert d.status(t_bad, wall(t_bad)).last_rejected == d.last_reject
+    assert d.watchdog == "ok"
+    frames = d.tick(t_bad + 0.005)              # keep-alive: the last valid command
+    assert [f.data for f in frames] == [f.data for f in good_frames]
+    frames = d.tick(0.01 + d.cfg.command_timeout_s + 0.001)
+    assert d.watchdog == "damping" and len(frames) == 12
     for p, v, kp, kd, t in decoded(frames):
         assert kp == 0 and abs(kd - 0.3) < 1e-3
+    d.tick(0.01 + d.cfg.limp_timeout_s + 0.001)
+    assert d.watchdog == "limp"
+
+
+@pytest.mark.parametrize("field,index,value,reason", BAD_FIELDS)
+def test_bad_values_rejected_as_no_command(field, index, value, reason):
+    d = started_driver()
+    good = d.on_command(command(0.01), 0.01, wall(0.01))
+    assert_treated_as_no_command(d, good, bad_command(0.02, field, index, value), 0.02, reason)
     # the next valid command resumes control
-    d.on_command(command(0.03), 0.03, wall(0.03))
+    t = 1.2
+    d.on_command(command(t), t, wall(t))
     assert d.watchdog == "ok"
+
+
+@pytest.mark.parametrize("field,value,reason", [
+    ("mode", 7, "mode"), ("mode", -1, "mode"), ("mode", 1.0, "mode"), ("mode", True, "mode"),
+    ("utime", -5, "utime"), ("seq", -1, "seq"), ("seq", 2.5, "seq"),
+    ("q_des", [0.0] * 11, "shape"), ("kp", [[7.5] * 12], "shape"), ("kd", ["x"] * 12, "type")])
+def test_bad_scalars_and_shapes_rejected_as_no_command(field, value, reason):
+    d = started_driver()
+    good = d.on_command(command(0.01), 0.01, wall(0.01))
+    bad = bad_command(0.02, field, None, value)
+    if field == "utime":
+        assert d.on_command(bad, 0.02, 0) == [] and d.last_reject.startswith("utime:")
+        return
+    assert_treated_as_no_command(d, good, bad, 0.02, reason)
+
+
+def test_bad_command_before_any_valid_one_leaves_the_driver_limp():
+    d = started_driver()
+    assert d.on_command(bad_command(0.01, "kp", 3, math.nan), 0.01, wall(0.01)) == []
+    assert d.watchdog == "limp" and d.c.commands_rejected == 1
+    for p, v, kp, kd, t in decoded(d.tick(0.02)):
+        assert kp == 0 and kd == 0
 
 
 def test_wrong_mode_rejected():
@@ -321,9 +374,21 @@ def test_status_counters():
 def test_any_command_gives_packable_frames_within_limits(q, kp, kd):
     d = started_driver()
     frames = d.on_command(command(0.01, q=q, kp=kp, kd=kd), 0.01, wall(0.01))
-    assert len(frames) == 12
+    valid = all(math.isfinite(v) for v in q) and 0 <= kp <= 50 and 0 <= kd <= 2
+    assert d.c.commands_rejected == (0 if valid else 1)
+    assert len(frames) == (12 if valid else 0)
     for a, (p, _v, kp_, kd_, _t) in zip(TABLE.actuators, decoded(frames)):
         qj = a.from_motor(p)
         step = mp.quantum(*a.ranges.p, 16)
         assert MODEL.q_min[a.joint] - step <= qj <= MODEL.q_max[a.joint] + step
         assert a.ranges.kp[0] <= kp_ <= a.ranges.kp[1] and a.ranges.kd[0] <= kd_ <= a.ranges.kd[1]
+
+
+def test_command_line_defaults_are_the_configs():
+    from robot_driver.__main__ import build_parser, config_from_args
+    assert config_from_args(build_parser().parse_args([])) == DriverConfig()
+    cfg = config_from_args(build_parser().parse_args(["--command-timeout-ms", "80", "--rate", "100",
+                                                      "--round-timeout-ms", "4"]))
+    assert cfg == DriverConfig(command_timeout_s=0.08, rate_hz=100.0, round_timeout_s=0.004)
+    with pytest.raises(ValueError, match="round_timeout_s"):
+        config_from_args(build_parser().parse_args(["--round-timeout-ms", "-1"]))

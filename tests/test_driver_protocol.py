@@ -45,3 +45,18 @@ def test_reply_golden_vectors():
     assert t == pytest.approx(1535 * 4 / 4095 - 2)
     # knee torque range +-1.2: t 0.25 -> int(1.45 * 4095 / 2.4) = 2474 = 9aa
     assert mp.pack_reply(3, 0.0, 0.0, 0.25, KNEE).hex(" ") == "03 7f ff 7f f9 aa"
+
+
+def test_reply_codes_and_pinned_golden():
+    # "05 75 c2 88 85 ff": id 5, p 75c2, v 888, t 5ff (the frame of test_reply_golden_vectors).
+    assert mp.reply_codes(bytes.fromhex("0575c28885ff")) == (5, 0x75C2, 0x888, 0x5FF)
+    assert not mp.reply_pinned(bytes.fromhex("0575c28885ff"))
+    # p beyond +12.5 clamps to ffff; v below -30 clamps to 000: neither is a measurement.
+    assert mp.pack_reply(5, 99.0, 0.0, 0.0, HIP).hex(" ") == "05 ff ff 7f f7 ff"
+    assert mp.reply_pinned(bytes.fromhex("05ffff7ff7ff"))
+    assert mp.pack_reply(5, 0.0, -99.0, 0.0, HIP).hex(" ") == "05 7f ff 00 07 ff"
+    assert mp.reply_pinned(bytes.fromhex("057fff0007ff"))
+    # A torque at the end of its range is a saturated motor, still a measurement.
+    assert not mp.reply_pinned(bytes.fromhex("057fff7fffff"))
+    with pytest.raises(mp.ProtocolError):
+        mp.reply_codes(b"\x05\x00")

@@ -234,7 +234,7 @@ def _contact_forces_loop(world):
     import mujoco
     m, d = world.model, world.data
     force, contact, f6 = np.zeros((4, 3)), np.zeros(4, bool), np.zeros(6)
-    legs = world._leg_of_geom[d.contact.geom] if d.ncon else np.zeros((0, 2), int)
+    legs = world.leg_of_geom[d.contact.geom] if d.ncon else np.zeros((0, 2), int)
     for i in np.flatnonzero((legs >= 0).any(axis=1)):
         mujoco.mj_contactForce(m, d, int(i), f6)
         f = d.contact.frame[i].reshape(3, 3).T @ f6[:3]     # what geom1 exerts on geom2
@@ -275,19 +275,27 @@ def test_fast_paths_match_the_reference_computations(terrain):
             assert (c == c_ref).all()
             assert np.allclose(f, f_ref, atol=1e-9)
     assert np.array_equal(core.state().q, twin.state().q)         # batched = one by one
+    from lcmtypes import sim_state_t
     for s in core.pop_states()[-5:]:
-        assert s.encode() == s.to_lcm().encode()
+        m = sim_state_t.decode(s.encode())
+        assert m.utime == s.utime and m.sim_time == s.state.time
+        assert np.array_equal(m.q, s.state.q) and np.array_equal(m.foot_pos, s.state.foot_pos)
+        assert list(m.contact) == [bool(c) for c in s.state.contact]
 
 
-def test_mocap_scalar_conversion_matches_frames():
+def test_mocap_packets_are_the_frames_ned_conversion():
     rng = np.random.default_rng(3)
     for yaw in (0.0, 1.2, -2.9):
         emu = MocapEmulator(MocapConfig(frame_yaw=yaw, frame_pos=(0.4, -1.0, 0.1)))
-        for _ in range(200):
+        for k in range(50):
             body = Pose(rng.normal(size=3), quat_from_rpy(*rng.uniform(-3, 3, 3)))
+            pkt = emu.sample(k * emu.period, body)
             ref = emu.frame.world_to_ned(body)
-            pos, q = emu._to_ned(body)
-            assert np.allclose(pos, ref.pos, atol=1e-12) and np.allclose(q, ref.quat, atol=1e-12)
+            assert np.allclose(pkt.pos, ref.pos, atol=1e-12) and np.allclose(pkt.q, ref.quat, atol=1e-12)
+            assert pkt.q[0] >= 0
+            back = emu.to_world(pkt)
+            assert np.allclose(back.pos, body.pos, atol=1e-12)
+            assert abs(abs(np.dot(back.quat, body.quat)) - 1) < 1e-12
 
 
 def test_reply_packing_matches_protocol():
@@ -300,3 +308,23 @@ def test_reply_packing_matches_protocol():
             d = b.direction[j]
             assert b.reply(j, q, qd) == mit.pack_reply(a.can_id, d * (q[j] - b.zero_offset[j]),
                                                        d * qd[j], d * b.tau[j], a.ranges)
+
+
+def test_shipped_config_restates_the_dataclass_defaults():
+    """config/sim_bridge.toml documents the defaults; the dataclasses are the only source."""
+    import dataclasses
+    shipped = load_sim_config()
+    assert dataclasses.replace(shipped, source="<defaults>") == SimConfig()
+
+
+def test_start_pose_from_config(tmp_path):
+    from sim_bridge.core import SimCore
+    path = tmp_path / "sim.toml"
+    path.write_text("[start]\nx = 0.5\ny = 0.25\nyaw = 0.1\n")
+    cfg = load_sim_config(path)
+    assert cfg.start.pose == (0.5, 0.25, 0.1)
+    core = SimCore.build("flat", config=cfg)
+    assert np.allclose(core.start_pose.body.pos[:2], [0.5, 0.25], atol=0.02)
+    path.write_text("[start]\ny = \"middle\"\n")
+    with pytest.raises(ConfigError, match="start.y"):
+        load_sim_config(path)

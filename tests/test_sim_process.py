@@ -237,22 +237,25 @@ def test_stands_ten_seconds_on_can_setpoints(lcm_url, can_port, terrain, start, 
     assert np.all(np.abs(rp) < 0.05), np.abs(rp).max(axis=0)
 
 
-def test_fast_udp_path_reads_what_python_can_sends(can_port):
-    """The shell's udp_multicast fast path decodes python-can's datagrams and packs replies
-    that python-can decodes."""
+def test_batch_bus_speaks_python_cans_udp_multicast(can_port):
+    """The simulator's batch bus decodes python-can's udp_multicast datagrams, packs replies
+    python-can decodes, and is a python-can bus itself (recv, send, fileno)."""
+    import select
+
     import can
-    from sim_bridge.__main__ import FastUdpMulticast
-    a, b = BusConfig("a", port=can_port).open(), BusConfig("b", port=can_port).open()
+    from sim_bridge.canbus import BatchUdpMulticastBus, open_batch_bus
+    a = BusConfig("a", port=can_port).open()
+    b = open_batch_bus("main", BusConfig("main", port=can_port))
     try:
-        fast = FastUdpMulticast.probe("main", b)
-        assert fast is not None
+        assert isinstance(b, BatchUdpMulticastBus) and isinstance(b, can.BusABC)
         a.send(can.Message(arbitration_id=5, data=bytes(range(8)), is_extended_id=False))
         a.send(can.Message(arbitration_id=0x1234, data=b"\x01", is_extended_id=True))
         a.send(can.Message(arbitration_id=7, is_remote_frame=True, is_extended_id=False))
-        fast.send_reply(b"\x01\x02\x03\x04\x05\x06")
+        b.send_reply(b"\x01\x02\x03\x04\x05\x06")
+        assert select.select([b.fileno()], [], [], 2.0)[0]
         time.sleep(0.2)
         got = []
-        fast.read(got, 100)
+        b.read_frames(got, 100)
         assert got[:3] == [("main", 5, bytes(range(8)), False, False, False),
                            ("main", 0x1234, b"\x01", True, False, False),
                            ("main", 7, b"", False, True, False)]
@@ -261,6 +264,20 @@ def test_fast_udp_path_reads_what_python_can_sends(can_port):
         reply = [m for m in msgs if m.arbitration_id == 0]
         assert len(reply) == 1 and bytes(reply[0].data) == b"\x01\x02\x03\x04\x05\x06"
         assert not reply[0].is_extended_id and reply[0].dlc == 6
+        # The python-can message API both ways, and garbage counted as an error frame.
+        b.send(can.Message(arbitration_id=9, data=b"\xaa\xbb", is_extended_id=False))
+        m = next(m for m in iter(lambda: a.recv(0.5), None) if m.arbitration_id == 9)
+        assert bytes(m.data) == b"\xaa\xbb"
+        a.send(can.Message(arbitration_id=3, data=b"\x10", is_extended_id=False))
+        m = next(m for m in iter(lambda: b.recv(0.5), None) if m.arbitration_id == 3)
+        assert bytes(m.data) == b"\x10"
+        import socket
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+            raw.sendto(b"not msgpack at all", ("239.74.163.2", can_port))
+        time.sleep(0.1)
+        got = []
+        b.read_frames(got, 100)
+        assert ("main", -1, b"", False, False, True) in got
     finally:
         a.shutdown()
         b.shutdown()
@@ -308,21 +325,23 @@ def test_a_bus_that_fails_to_open_leaves_nothing_open(lcm_url, can_port, monkeyp
     (and the shell's other sockets) closed, not left behind."""
     import types
 
+    import sim_bridge.__main__ as shell_module
     from common.errors import TrajlibError
     from sim_bridge.__main__ import Shell
     from sim_bridge.core import SimCore
     core = SimCore.build("flat")
     opened = []
-    real_open = BusConfig.open
+    real_open = shell_module.open_batch_bus
 
-    def spy(self):
-        bus = real_open(self)
-        opened.append(bus)
+    def spy(name, bc):
+        bus = real_open(name, bc)
+        if bus is not None:
+            opened.append(bus)
         return bus
-    monkeypatch.setattr(BusConfig, "open", spy)
+    monkeypatch.setattr(shell_module, "open_batch_bus", spy)
     buses = {"main": BusConfig("main", port=can_port),
              "aux": BusConfig("aux", interface="socketcan", channel="nosuchcan0")}
     core.actuators = types.SimpleNamespace(table=types.SimpleNamespace(buses=buses))
     with pytest.raises(TrajlibError, match="CAN bus 'aux'.*channel nosuchcan0"):
         Shell(core, ("127.0.0.1", free_udp_port()))
-    assert len(opened) == 1 and opened[0]._is_shutdown
+    assert len(opened) == 1 and opened[0].fileno() == -1      # its socket closed

@@ -1,8 +1,8 @@
-"""Running the driver as a real process, for the process tests and the benchmark.
+"""Running the driver and the simulator as real processes, for the process tests and the benchmarks.
 
 Starts `python -m robot_driver` (and, where wanted, `python -m sim_bridge`) on a given LCM
 URL and CAN port, records LCM channels and CAN frames with their time stamps, and
-publishes JOINT_COMMAND. Nothing here is used by the driver itself.
+publishes JOINT_COMMAND. Test and benchmark scaffolding: no process package imports it.
 """
 
 from __future__ import annotations
