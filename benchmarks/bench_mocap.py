@@ -9,6 +9,8 @@ frames at the given rate over real UDP on loopback, stamped with its wall clock.
 - process: `python -m mocap_bridge` as a subprocess; latency from the sender's
   sendto to the BODY_POSE arriving at a subscriber in this process (two loopback hops and
   the subscriber's own wake-up included: an upper bound on what a consumer sees).
+- core: `Estimator.update` alone (NED -> world through common.frames, checks, velocity
+  fit) per frame, and the simulator's side, `MocapFrame.world_to_ned`, per sample.
 
 Each run uses its own LCM port and UDP port, so it never hears a running stack.
 """
@@ -121,6 +123,25 @@ def run_process(n: int, rate: float) -> np.ndarray:
     return np.array(lat, float)
 
 
+def run_core(n: int) -> tuple[np.ndarray, np.ndarray]:
+    from mocap_bridge.estimator import Estimator
+    from mocap_bridge.sources import SourceFrame
+
+    cal = Pose.from_xyz_yaw(2.0, 1.0, 0.0, np.pi / 2)
+    frame, est = MocapFrame(cal), Estimator(cal)
+    update, to_ned = [], []
+    for k in range(n):
+        w = Pose(np.array([1.0 + 0.001 * k, 2.0, 0.15]), quat_from_rpy(0.0, 0.0, 0.001 * k))
+        t0 = time.perf_counter_ns()
+        ned = frame.world_to_ned(w)
+        t1 = time.perf_counter_ns()
+        est.update(SourceFrame(10_000 * (k + 1), ned.pos, ned.quat, frame="ned"))
+        t2 = time.perf_counter_ns()
+        to_ned.append(t1 - t0)
+        update.append(t2 - t1)
+    return np.array(update, float) * 1e-6, np.array(to_ned, float) * 1e-6
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="trajlib bench mocap", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -131,8 +152,11 @@ def main(argv=None) -> int:
     if args.send:
         _send(args.send, args.frames, args.rate)
         return 0
+    update, to_ned = run_core(args.frames)
     rows = [("in-process: UDP receive -> LCM publish", run_in_process(args.frames, args.rate)),
-            ("process: UDP send -> LCM subscriber", run_process(args.frames, args.rate))]
+            ("process: UDP send -> LCM subscriber", run_process(args.frames, args.rate)),
+            ("core: Estimator.update per frame", update),
+            ("core: MocapFrame.world_to_ned per sample", to_ned)]
     print(f"mocap bridge latency, {args.frames} ATT_POS_MOCAP frames at {args.rate:g} Hz over loopback")
     print(f"{'path':<42} {'frames':>7} {'p50_ms':>8} {'p99_ms':>8} {'max_ms':>8}")
     status = 0

@@ -131,6 +131,11 @@ class Pose:
     def R(self) -> np.ndarray:
         return quat_to_matrix(self.quat)
 
+    @cached_property
+    def floats(self) -> tuple:
+        """(pos, unit quat) as tuples of floats, for the scalar path (MocapFrame)."""
+        return _floats(self.pos, 3, "pose pos"), _qunit(_floats(self.quat, 4, "pose quat"))
+
     def apply(self, p):
         """Map points (..., 3) from this pose's frame into its parent frame."""
         return np.asarray(p, float) @ self.R.T + self.pos
@@ -174,10 +179,57 @@ def stance_frame(feet) -> LocalFrame:
                       math.atan2(fy, fx))
 
 
-# NED axes expressed in an ENU-like z-up frame: x_ned = x, y_ned = -y, z_ned = -z.
-# That is a rotation of pi about x; it is its own inverse.
-_FLIP = np.diag([1.0, -1.0, -1.0])
-_FLIP_Q = np.array([0.0, 1.0, 0.0, 0.0])
+# -- the NED convention -------------------------------------------------------------------
+# NED axes in the mocap system's z-up frame: x_ned = x, y_ned = -y, z_ned = -z, a rotation of
+# pi about x that is its own inverse. It maps a position (x, y, z) and a quaternion's vector
+# part alike, so F q F* for F = (0, 1, 0, 0) is (w, x, -y, -z).
+NED_AXES = (1.0, -1.0, -1.0)
+
+
+# Scalar path on tuples of floats: the conversion runs once per mocap frame (the simulator
+# and the bridge, 100 Hz and more), where numpy on 3- and 4-vectors costs several times more
+# than the arithmetic. The array functions above are the reference (tests/test_frames.py).
+def _qmul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _qrot(q, v):
+    """v rotated by the unit quaternion q."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+
+
+def _qunit(q, what="quaternion"):
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if n == 0 or not math.isfinite(n):
+        raise ValueError(f"{what} {tuple(q)!r} cannot be normalised")
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def _floats(v, n, what):
+    t = tuple(v.tolist()) if isinstance(v, np.ndarray) else tuple(float(x) for x in v)
+    if len(t) != n:
+        raise ValueError(f"{what} needs {n} numbers, got {len(t)}")
+    return t
+
+
+def _ned_flip(p, q):
+    sx, sy, sz = NED_AXES
+    return (p[0] * sx, p[1] * sy, p[2] * sz), (q[0], q[1] * sx, q[2] * sy, q[3] * sz)
+
+
+def _positive_w(q):
+    return q if q[0] >= 0 else (-q[0], -q[1], -q[2], -q[3])
+
+
+def ned_points_to_zup(points):
+    """Points (..., 3) given in NED -> the same mocap system's z-up frame (and back)."""
+    return np.asarray(points, float) * np.array(NED_AXES)
 
 
 @dataclass(frozen=True)
@@ -186,22 +238,51 @@ class MocapFrame:
 
     `origin` is the mocap frame's pose in the world (z-up). A pose reported in NED is
     first turned into the mocap z-up frame (rotate pi about x), then into the world.
+    Quaternions come out with w >= 0.
     """
 
     origin: Pose
 
+    # The inverse as a matrix: the arithmetic the simulator's emulation has always used, so
+    # its samples (and the walking figures built on them) repeat bit for bit.
+    @cached_property
+    def _inverse_floats(self):
+        inv = self.origin.inverse()
+        return tuple(float(v) for v in inv.R.ravel()), tuple(float(v) for v in inv.pos), \
+            tuple(float(v) for v in inv.quat)
+
     def world_to_ned(self, world_pose: Pose) -> Pose:
-        local = self.origin.inverse().compose(world_pose)      # in the mocap z-up frame
-        pos = _FLIP @ local.pos
-        quat = quat_multiply(quat_multiply(_FLIP_Q, local.quat), _FLIP_Q)
-        return Pose(pos, _canonical(quat))
+        """A body pose in the world -> what the mocap system reports in NED."""
+        x, y, z = _floats(world_pose.pos, 3, "pose pos")
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._inverse_floats[0]
+        px, py, pz = self._inverse_floats[1]
+        local = (r0 * x + r1 * y + r2 * z + px, r3 * x + r4 * y + r5 * z + py,
+                 r6 * x + r7 * y + r8 * z + pz)
+        q = _qunit(_qmul(self._inverse_floats[2], _floats(world_pose.quat, 4, "pose quat")), "body quaternion")
+        pos, quat = _ned_flip(local, q)
+        return Pose(np.array(pos), np.array(_positive_w(quat)))
 
     def ned_to_world(self, ned_pose: Pose) -> Pose:
-        pos = _FLIP @ np.asarray(ned_pose.pos, float)
-        quat = quat_multiply(quat_multiply(_FLIP_Q, ned_pose.quat), _FLIP_Q)
-        return self.origin.compose(Pose(pos, quat_normalize(quat)))
+        """A pose the mocap system reports in NED -> the world."""
+        return self.to_world(ned_pose.pos, ned_pose.quat, "ned")
 
-
-def _canonical(q):
-    q = quat_normalize(q)
-    return q if q[0] >= 0 else -q
+    def to_world(self, pos, quat, convention: str = "ned", offset: Pose | None = None) -> Pose:
+        """A source pose ('ned', or 'zup' for the mocap system's z-up frame) -> world, then
+        `offset` (a frame fixed to the tracked body, e.g. the robot's body in the markers'
+        frame): T_world_src * T_src_rigidbody * T_rigidbody_offset."""
+        p = _floats(pos, 3, "pose pos")
+        q = _qunit(_floats(quat, 4, "pose quat"))
+        if convention == "ned":
+            p, q = _ned_flip(p, q)
+        elif convention != "zup":
+            raise ValueError(f"mocap pose convention must be 'ned' or 'zup', got {convention!r}")
+        tc, qc = self.origin.floats
+        p = _qrot(qc, p)
+        p = (p[0] + tc[0], p[1] + tc[1], p[2] + tc[2])
+        q = _qmul(qc, q)
+        if offset is not None:
+            to, qo = offset.floats
+            o = _qrot(q, to)
+            p = (p[0] + o[0], p[1] + o[1], p[2] + o[2])
+            q = _qmul(q, qo)
+        return Pose(np.array(p), np.array(_positive_w(_qunit(q))))

@@ -15,7 +15,7 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import KinematicsError
-from .frames import Pose, quat_to_matrix
+from .frames import Pose
 from .model import FOOT_FRAMES, JOINT_NAMES, LEGS, N_LEGS, RobotModel, load_model
 
 
@@ -217,10 +217,3 @@ class PinocchioModel:
 @lru_cache(maxsize=1)
 def pinocchio_model() -> PinocchioModel:
     return PinocchioModel()
-
-
-def body_pose_matrix(body: Pose) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = quat_to_matrix(body.quat)
-    T[:3, 3] = body.pos
-    return T

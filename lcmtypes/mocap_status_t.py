@@ -10,11 +10,11 @@ import struct
 class mocap_status_t(object):
     """ mocap_bridge, 10 Hz. """
 
-    __slots__ = ["utime", "source", "connected", "valid", "rate_hz", "frames", "dropouts", "rejected", "malformed", "last_error", "ignored", "wall_clock", "latency_ms", "latency_max_ms"]
+    __slots__ = ["utime", "source", "connected", "valid", "rate_hz", "frames", "dropouts", "rejected", "malformed", "last_error", "ignored", "wall_clock", "latency_ms", "latency_max_ms", "last_rejected"]
 
-    __typenames__ = ["int64_t", "string", "boolean", "boolean", "double", "int64_t", "int64_t", "int64_t", "int64_t", "string", "int64_t", "boolean", "double", "double"]
+    __typenames__ = ["int64_t", "string", "boolean", "boolean", "double", "int64_t", "int64_t", "int64_t", "int64_t", "string", "int64_t", "boolean", "double", "double", "string"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -69,6 +69,13 @@ class mocap_status_t(object):
         LCM Type: double
         """
 
+        self.last_rejected = ""
+        """
+        the same, maximum over the last status period (NaN if not wall_clock)
+        Added for bad input (issue #17); additive.
+        LCM Type: string
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -88,6 +95,10 @@ class mocap_status_t(object):
         buf.write(__last_error_encoded)
         buf.write(b"\0")
         buf.write(struct.pack(">qbdd", self.ignored, self.wall_clock, self.latency_ms, self.latency_max_ms))
+        __last_rejected_encoded = self.last_rejected.encode('utf-8')
+        buf.write(struct.pack('>I', len(__last_rejected_encoded)+1))
+        buf.write(__last_rejected_encoded)
+        buf.write(b"\0")
 
     @staticmethod
     def decode(data: bytes):
@@ -113,12 +124,14 @@ class mocap_status_t(object):
         self.ignored = struct.unpack(">q", buf.read(8))[0]
         self.wall_clock = bool(struct.unpack('b', buf.read(1))[0])
         self.latency_ms, self.latency_max_ms = struct.unpack(">dd", buf.read(16))
+        __last_rejected_len = struct.unpack('>I', buf.read(4))[0]
+        self.last_rejected = buf.read(__last_rejected_len)[:-1].decode('utf-8', 'replace')
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if mocap_status_t in parents: return 0
-        tmphash = (0x202d951457c84cf) & 0xffffffffffffffff
+        tmphash = (0xe00fb02eeed9a9a) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

@@ -3,9 +3,11 @@
 The process shell around `mocap_bridge.estimator`: it owns the source (UDP socket or the
 motioncapture worker), the clocks and LCM. Per source frame it publishes BODY_POSE; while
 no frame arrives it publishes the held pose once per frame period (age_frames growing,
-valid false after max_missed); MOCAP_STATUS at 10 Hz. A source that cannot be opened or
-fails is retried every retry_s seconds, with the error (naming source and host) in the
-log and in MOCAP_STATUS.last_error.
+valid false after max_missed); MOCAP_STATUS at 10 Hz. Bad input (rejected frames, malformed
+or ignored packets) is counted in MOCAP_STATUS, logged once per kind when it first appears,
+then summarised at most every WARN_PERIOD_S seconds while more arrives. A source that
+cannot be opened or fails is retried every retry_s seconds, with the error (naming source
+and host) in the log and in MOCAP_STATUS.last_error.
 """
 
 from __future__ import annotations
@@ -27,11 +29,13 @@ from common.logs import setup_logging
 from common.rate import add_rt_priority_option, set_realtime
 from lcmtypes import mocap_status_t
 
-from .config import DEFAULT_CONFIG, MocapConfig, load_config
-from .estimator import Estimator
+from .config import DEFAULT_CONFIG, MavlinkSourceConfig, MocapConfig, load_config
+from .estimator import Estimator, EstimatorConfig
 from .sources import REGISTRY, PoseSource, SourceError, open_source
 
 log = logging.getLogger("mocap_bridge")
+
+WARN_PERIOD_S = 5.0       # at most one summary of bad input per this many seconds
 
 DESCRIPTION = """\
 Motion-capture bridge. Reads the robot body's pose from a motion-capture source, turns it
@@ -69,6 +73,11 @@ class Bridge:
         self._last_frame_mono = None
         self._next_hold = 0.0
         self._last_warn = 0.0
+        self._warned_totals = (0, 0, 0)
+        self._logged: set = set()             # (counter set, category) already logged once
+        self._n_examples = (0, 0)
+        self._source_bad = 0
+        self.last_rejected = ""               # the latest rejected, malformed or ignored input
         self.opened = False
 
     # -- messages ----------------------------------------------------------------------
@@ -94,6 +103,7 @@ class Bridge:
         m.rejected = c.rejected + s.malformed
         m.ignored = s.ignored
         m.last_error = self.last_error or s.last_error
+        m.last_rejected = self.last_rejected
         m.wall_clock = bool(self.wall_clock)
         lat = self._src_latency
         m.latency_ms = float(np.median(lat)) if lat and self.wall_clock else math.nan
@@ -109,8 +119,12 @@ class Bridge:
     # -- the loop ----------------------------------------------------------------------
 
     def handle_frames(self, frames) -> None:
+        self._note_source_input()
         for f in frames:
+            rejected = self.est.counters.rejected
             e = self.est.update(f)
+            if self.est.counters.rejected != rejected:
+                self.last_rejected = e.reason
             mono = time.monotonic()
             self._frames_window.append(mono)
             self._last_frame_mono = mono
@@ -182,19 +196,39 @@ class Bridge:
                 continue
             self.handle_frames(frames)
             self.maybe_hold()
-            self._warn_now_and_then()
+            self.log_bad_input()
         self.publish_status()
 
-    def _warn_now_and_then(self):
-        now = time.monotonic()
-        if now - self._last_warn < 5.0:
+    def _note_source_input(self) -> None:
+        s = self.source.stats
+        if s.malformed + s.ignored != self._source_bad:
+            self._source_bad = s.malformed + s.ignored
+            self.last_rejected = s.last_reason
+
+    def log_bad_input(self, now: float | None = None) -> None:
+        """Each kind of bad input once when it first appears; then a summary at most every
+        WARN_PERIOD_S while more arrives (a flood of garbage must not flood the log)."""
+        c, s = self.est.counters, self.source.stats
+        if (len(c.examples), len(s.examples)) != self._n_examples:
+            self._n_examples = (len(c.examples), len(s.examples))
+            for name, counts in (("estimator", c), ("source", s)):
+                for category, example in counts.examples.items():
+                    if (name, category) not in self._logged:
+                        self._logged.add((name, category))
+                        log.warning("%s: %s (counted in MOCAP_STATUS; further ones summarised every %g s)",
+                                    category, example, WARN_PERIOD_S)
+        now = time.monotonic() if now is None else now
+        if now - self._last_warn < WARN_PERIOD_S:
+            return
+        totals = (c.rejected, s.malformed, s.ignored)
+        if totals == self._warned_totals:
             return
         self._last_warn = now
-        c, s = self.est.counters, self.source.stats
-        if c.rejected or s.malformed or s.ignored or c.dropouts:
-            log.warning("%d frames: %d dropped, %d rejected, %d malformed, %d ignored; last: %s",
-                        c.frames, c.dropouts, c.rejected, s.malformed, s.ignored,
-                        self.last_error or s.last_error or "-")
+        new = [b - a for a, b in zip(self._warned_totals, totals)]
+        self._warned_totals = totals
+        log.warning("bad input since the last summary: %d rejected, %d malformed, %d ignored "
+                    "(in all: %d frames, %d dropped); last: %s", *new, c.frames, c.dropouts,
+                    self.last_rejected or "-")
 
 
 # -- command line -------------------------------------------------------------------------
@@ -210,7 +244,6 @@ def build_config(args) -> MocapConfig:
             src[key] = value
     cfg.source = src
     if args.rate is not None or args.max_missed is not None:
-        from .estimator import EstimatorConfig
         kw = {}
         if args.rate is not None:
             kw["rate_hz"] = args.rate
@@ -228,12 +261,17 @@ def run_main(argv) -> int:
     ap.add_argument("--config", default=str(DEFAULT_CONFIG),
                     help="mocap configuration (source, calibration, offsets; default %(default)s)")
     ap.add_argument("--source", choices=sorted(REGISTRY), help="override the configured source type")
-    ap.add_argument("--listen", help="mavlink: UDP HOST:PORT to listen on (default 127.0.0.1:14551)")
-    ap.add_argument("--system-id", type=int, help="mavlink: accept only this system id (0: any)")
+    ap.add_argument("--listen", help="mavlink: UDP HOST:PORT to listen on (default: the configuration's, "
+                                     f"else {MavlinkSourceConfig.listen})")
+    ap.add_argument("--system-id", type=int, help="mavlink: accept only this system id (0: any; default: "
+                                                  f"the configuration's, else {MavlinkSourceConfig.system_id})")
     ap.add_argument("--hostname", help="motioncapture back ends: the mocap server")
     ap.add_argument("--body", help="rigid-body name to track")
-    ap.add_argument("--rate", type=float, help="nominal source rate, Hz (0: measure)")
-    ap.add_argument("--max-missed", type=int, help="valid turns false after this many missed frames")
+    ap.add_argument("--rate", type=float, help="nominal source rate, Hz (0: measure; default: the "
+                                               f"configuration's, else {EstimatorConfig.rate_hz:g})")
+    ap.add_argument("--max-missed", type=int,
+                    help="valid turns false after this many missed frames "
+                         f"(default: the configuration's, else {EstimatorConfig.max_missed})")
     add_rt_priority_option(ap, "hold a pose back")
     ap.add_argument("--duration", type=float, help="stop after this many seconds (tests, benchmarks)")
     args = ap.parse_args(argv)

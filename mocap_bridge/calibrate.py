@@ -30,15 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from common.atomic import write_text_atomic
+from common.config import read_toml
 from common.errors import ConfigError, TrajlibError
-from common.frames import Pose, matrix_to_quat, quat_to_rpy, rot_z
+from common.frames import Pose, matrix_to_quat, ned_points_to_zup, quat_to_rpy, rot_z
 
 
 class CalibrationError(TrajlibError):
     """Too few points, a degenerate set, or an unreadable points file."""
 
-
-_FLIP = np.diag([1.0, -1.0, -1.0])
 
 
 @dataclass
@@ -89,26 +88,23 @@ def fit_rigid(measured, terrain, yaw_only: bool = False, names=None, min_spread:
 def load_points(path) -> tuple[np.ndarray, np.ndarray, list]:
     """(measured in the z-up frame, terrain, names) from a TOML or CSV points file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise CalibrationError(f"{path}: cannot read points file: {e}") from None
     frame = "zup"
     rows = []
     if path.suffix.lower() == ".toml":
-        try:
-            raw = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise CalibrationError(f"{path}: not valid TOML: {e}") from None
+        raw = read_toml(path, "calibration points file")
         frame = raw.get("frame", "zup")
         for i, p in enumerate(raw.get("point", [])):
             try:
                 rows.append((str(p.get("name", f"p{i}")), [float(v) for v in p["measured"]],
                              [float(v) for v in p["terrain"]]))
-            except (KeyError, TypeError, ValueError):
+            except (AttributeError, KeyError, TypeError, ValueError):
                 raise CalibrationError(f"{path}: point {i} needs measured = [x, y, z] and "
                                        "terrain = [x, y, z]") from None
     else:
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise CalibrationError(f"{path}: cannot read points file: {e}") from None
         lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
         for i, r in enumerate(csv.DictReader(io.StringIO("\n".join(lines)), skipinitialspace=True)):
             try:
@@ -125,7 +121,7 @@ def load_points(path) -> tuple[np.ndarray, np.ndarray, list]:
     M = np.array([r[1] for r in rows], float).reshape(-1, 3)
     T = np.array([r[2] for r in rows], float).reshape(-1, 3)
     if frame == "ned":
-        M = M @ _FLIP.T
+        M = ned_points_to_zup(M)
     return M, T, names
 
 
@@ -160,6 +156,7 @@ def write_calibration(path, fit: Fit, yaw_only: bool = False, source: str = "") 
         while end > start + 1 and lines[end - 1].strip().startswith("#"):
             end -= 1        # comments just above the next table belong to it
         new = "".join(lines[:start]) + block + ("\n" if end < len(lines) else "") + "".join(lines[end:])
+    # Re-parse the text before it replaces the file; common.config.read_toml reads files only.
     try:
         tomllib.loads(new)
     except tomllib.TOMLDecodeError as e:

@@ -10,7 +10,8 @@ Per frame (`Estimator.update`):
    frame -> world) and the marker offset `body_offset` (the robot's body frame in the
    tracked rigid body's frame) give the body pose in the world (terrain) frame:
    T_world_body = T_world_src * T_src_rigidbody * T_rigidbody_body.
-2. Checks: non-finite numbers, a quaternion far from unit length, a stamp that does not
+2. Checks: non-finite numbers, a quaternion far from unit length (a zero one too), a
+   position farther than `max_range_m` from the source's origin, a stamp that does not
    increase, and a jump beyond physical bounds (speed `max_speed` m/s and `max_omega`
    rad/s over the time since the last accepted frame, plus margins for noise) reject the
    frame: it is counted, never published as truth. If `reacquire_frames` rejected jumps in a
@@ -36,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.errors import ConfigError
-from common.frames import MocapFrame, Pose, quat_normalize
+from common.frames import MocapFrame, Pose
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ class EstimatorConfig:
     reacquire_frames: int = 10      # consistent rejected jumps in a row that restart the track
     vel_window_s: float = 0.05      # seconds of source time in the velocity fit
     quat_norm_tol: float = 0.05     # | |q| - 1 | beyond this: a bad quaternion
+    max_range_m: float = 1000.0     # a source position farther from its origin is garbage
 
     @staticmethod
     def from_dict(d: dict, where: str = "[estimator]") -> "EstimatorConfig":
@@ -58,11 +60,20 @@ class EstimatorConfig:
         unknown = set(d) - names
         if unknown:
             raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(names)}")
-        cfg = EstimatorConfig(**{k: type(getattr(EstimatorConfig, k))(v) for k, v in d.items()})
+        kw = {}
+        for k, v in d.items():
+            kind = type(getattr(EstimatorConfig, k))
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or (kind is int and v != int(v)):
+                raise ConfigError(f"{where}: {k} = {v!r} is not a finite {'integer' if kind is int else 'number'}")
+            kw[k] = kind(v)
+        cfg = EstimatorConfig(**kw)
         if cfg.max_missed < 0 or cfg.recover_frames < 1 or cfg.reacquire_frames < 2:
             raise ConfigError(f"{where}: need max_missed >= 0, recover_frames >= 1, reacquire_frames >= 2")
         if cfg.rate_hz < 0 or cfg.vel_window_s <= 0 or cfg.max_speed <= 0 or cfg.max_omega <= 0:
             raise ConfigError(f"{where}: rate_hz >= 0 and positive vel_window_s, max_speed, max_omega")
+        if cfg.max_range_m <= 0 or cfg.quat_norm_tol <= 0 or cfg.pos_margin < 0 or cfg.rot_margin < 0:
+            raise ConfigError(f"{where}: positive max_range_m and quat_norm_tol, margins >= 0")
         return cfg
 
 
@@ -103,52 +114,20 @@ class _Sample:
 class EstimatorCounters:
     frames: int = 0         # frames seen (with or without a usable pose)
     accepted: int = 0
-    rejected: int = 0       # NaN, bad quaternion, stamp, outlier
+    rejected: int = 0       # NaN, bad quaternion, out of range, stamp, outlier
     dropouts: int = 0       # frames missed: gaps in the stamps, bodies not tracked
     reacquired: int = 0
-    reasons: Counter = field(default_factory=Counter)
+    reasons: Counter = field(default_factory=Counter)   # per fixed category, bounded
+    examples: dict = field(default_factory=dict)         # category -> its first case, for the log
 
-
-def rotvec_of(q) -> np.ndarray:
-    """Rotation vector (axis * angle, angle <= pi) of a unit quaternion."""
-    q = np.asarray(q, float)
-    if q[0] < 0:
-        q = -q
-    s = np.linalg.norm(q[1:])
-    if s < 1e-12:
-        return 2.0 * q[1:]
-    return q[1:] * (2.0 * math.atan2(s, q[0]) / s)
+    def note(self, category: str, detail: str = "") -> None:
+        self.reasons[category] += 1
+        self.examples.setdefault(category, detail or category)
 
 
 def rotation_angle(qa, qb) -> float:
     d = abs(float(np.dot(qa, qb)))
     return 2.0 * math.acos(min(1.0, d))
-
-
-def canonical(q) -> np.ndarray:
-    return q if q[0] >= 0 else -q
-
-
-# Scalar quaternion helpers: the per-frame path handles one pose at a time, where numpy's
-# generic array helpers cost more than the arithmetic (about 1 ms per frame with them).
-def _qmul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
-def _qrot(q, v):
-    """Rotate vector v by unit quaternion q."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
-
-
-def _qunit(q):
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 def _rotvecs_relative(Q: np.ndarray, qn) -> np.ndarray:
@@ -169,10 +148,6 @@ class Estimator:
         self.calibration = calibration or Pose.identity()
         self.mocap_frame = MocapFrame(self.calibration)
         self.body_offset = body_offset or Pose.identity()
-        self._qc = tuple(float(v) for v in quat_normalize(self.calibration.quat))
-        self._tc = tuple(float(v) for v in self.calibration.pos)
-        self._qo = tuple(float(v) for v in quat_normalize(self.body_offset.quat))
-        self._to = tuple(float(v) for v in self.body_offset.pos)
         self.cfg = config or EstimatorConfig()
         self.counters = EstimatorCounters()
         self.window: deque[_Sample] = deque()
@@ -190,23 +165,7 @@ class Estimator:
 
     def to_world(self, pos, quat, frame: str = "zup") -> Pose:
         """Raw source pose -> body pose in the world frame (calibration and marker offset)."""
-        x, y, z = (float(v) for v in pos)
-        q = _qunit(tuple(float(v) for v in quat))
-        if frame == "ned":
-            # rotation of pi about x on both sides (common.frames.MocapFrame.ned_to_world)
-            x, y, z = x, -y, -z
-            q = (q[0], q[1], -q[2], -q[3])
-        elif frame != "zup":
-            raise ValueError(f"source frame must be 'ned' or 'zup', got {frame!r}")
-        p = _qrot(self._qc, (x, y, z))
-        p = (p[0] + self._tc[0], p[1] + self._tc[1], p[2] + self._tc[2])
-        q = _qmul(self._qc, q)
-        o = _qrot(q, self._to)
-        p = (p[0] + o[0], p[1] + o[1], p[2] + o[2])
-        q = _qunit(_qmul(q, self._qo))
-        if q[0] < 0:
-            q = (-q[0], -q[1], -q[2], -q[3])
-        return Pose(np.array(p), np.array(q))
+        return self.mocap_frame.to_world(pos, quat, frame, self.body_offset)
 
     @property
     def period(self) -> float:
@@ -224,16 +183,24 @@ class Estimator:
         if frame.error:                         # arrived without a pose: a missed frame
             missed = self._count_gap(int(frame.stamp_us)) if self._stamp_ok(frame.stamp_us) else 0
             c.dropouts += 1
-            self._note(frame.error)
+            c.note("frame without a pose", frame.error)
             self.age += missed + 1
             return self._estimate(False, frame.error)
         stamp = int(frame.stamp_us)
         pos, quat = np.asarray(frame.pos, float), np.asarray(frame.quat, float)
-        if not (math.isfinite(float(pos.sum())) and math.isfinite(float(quat.sum()))):
-            return self._reject("non-finite pose (NaN or inf)", stamp)
-        n = math.sqrt(float(quat @ quat))
-        if abs(n - 1.0) > self.cfg.quat_norm_tol:
-            return self._reject(f"quaternion norm {n:.3g} is not 1", stamp)
+        if pos.shape != (3,) or quat.shape != (4,):
+            return self._reject("malformed frame", stamp,
+                                f"frame with pos shape {pos.shape} and quat shape {quat.shape}")
+        if not all(map(math.isfinite, (*pos.tolist(), *quat.tolist()))):
+            return self._reject("non-finite pose (NaN or inf)", stamp,
+                                f"non-finite pose: pos {pos.tolist()}, quat {quat.tolist()}")
+        n = math.hypot(*quat.tolist())
+        if not abs(n - 1.0) <= self.cfg.quat_norm_tol:
+            return self._reject("quaternion not of unit length", stamp, f"quaternion norm {n:.3g} is not 1")
+        r = math.hypot(*pos.tolist())
+        if not r <= self.cfg.max_range_m:
+            return self._reject("position out of range", stamp,
+                                f"position {r:.4g} m from the source origin (max_range_m {self.cfg.max_range_m:g})")
         if self.last_stamp_us is not None and stamp <= self.last_stamp_us:
             if self.last_stamp_us - stamp > 10_000_000:   # source restarted its clock
                 self._restart_clock()
@@ -266,12 +233,10 @@ class Estimator:
     def _stamp_ok(self, stamp) -> bool:
         return self.last_stamp_us is None or int(stamp) > self.last_stamp_us
 
-    def _note(self, reason: str):
-        self.counters.reasons[reason] += 1
-
-    def _reject(self, reason: str, stamp: int | None) -> BodyEstimate:
+    def _reject(self, category: str, stamp: int | None, detail: str = "") -> BodyEstimate:
+        reason = detail or category
         self.counters.rejected += 1
-        self._note(reason)
+        self.counters.note(category, reason)
         if stamp is not None:
             self.age += self._count_gap(stamp) + 1
         else:
@@ -281,7 +246,7 @@ class Estimator:
     def _outlier(self, why: str, s: _Sample) -> BodyEstimate:
         c = self.counters
         c.rejected += 1
-        self._note("jump beyond physical bounds")
+        c.note("jump beyond physical bounds", why)
         if self._candidates and self._too_far(self._candidates[-1], s) is None:
             self._candidates.append(s)
         else:

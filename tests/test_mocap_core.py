@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from common.errors import ConfigError
 from common.frames import MocapFrame, Pose, quat_from_rpy, quat_multiply
 from mocap_bridge.calibrate import CalibrationError, fit_rigid, load_points, write_calibration
-from mocap_bridge.config import load_config
+from mocap_bridge.config import MavlinkSourceConfig, MotionCaptureSourceConfig, load_config
 from mocap_bridge.estimator import Estimator, EstimatorConfig
-from mocap_bridge.sources import SourceFrame
+from mocap_bridge.sources import PoseSource, SourceFrame
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_FRAME = Pose.from_xyz_yaw(2.0, 1.0, 0.0, math.pi / 2)
@@ -226,14 +227,158 @@ def test_mavlink_decode_counts_bad_input():
     assert np.allclose(v[0].quat, quat_from_rpy(0.1, 0.2, 0.3), atol=1e-7) and v[0].frame == "ned"
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-3, 3), min_size=3, max_size=3), st.lists(st.floats(-3.2, 3.2), min_size=3, max_size=3),
-       st.lists(st.floats(-3, 3), min_size=3, max_size=3), st.floats(-3.2, 3.2))
-def test_estimator_conversion_is_mocapframe_ned_to_world(pos, rpy, cal_pos, cal_yaw):
-    # The estimator's scalar fast path and common.frames must never drift apart.
-    cal = Pose.from_xyz_yaw(*cal_pos, cal_yaw)
-    ned = Pose(np.array(pos), quat_from_rpy(*rpy))
-    a = Estimator(cal).to_world(ned.pos, ned.quat, frame="ned")
-    b = MocapFrame(cal).ned_to_world(ned)
-    np.testing.assert_allclose(a.pos, b.pos, atol=1e-9)
-    assert min(np.abs(a.quat - b.quat).max(), np.abs(a.quat + b.quat).max()) < 1e-9
+def test_mavlink_wrong_ids_and_non_finite_angles_never_raise():
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink2
+    from mocap_bridge.sources.mavlink import MavlinkSource
+    src = MavlinkSource("mavlink", {"listen": "127.0.0.1:0", "component_id": 1})
+    for sysid, compid in ((2, 1), (255, 1), (1, 9)):
+        other = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        assert src.decode_datagram(other.att_pos_mocap_encode(5, [1, 0, 0, 0], 1, 2, 3).pack(other)) == []
+    assert src.stats.ignored == 3 and src.stats.malformed == 0
+    assert src.stats.reasons["MAVLink message from another system or component"] == 3   # one category
+    assert "system 1" in src.stats.last_reason and "component 9" in src.stats.last_reason
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    for bad in (math.inf, -math.inf, math.nan):
+        f = src.decode_datagram(mav.vision_position_estimate_encode(7, 1, 2, 3, bad, 0.2, 0.3).pack(mav))
+        assert len(f) == 1 and np.isnan(f[0].quat).all()       # the estimator rejects it
+        assert not Estimator().update(f[0]).accepted
+
+
+def _stream(e, n=5):
+    for k in range(n):
+        good = e.update(ned_frame(truth(k * 0.01), 10_000 * (k + 1)))
+    return good
+
+
+@pytest.mark.parametrize("what,pos,quat,category", [
+    ("NaN position", [math.nan, 0, 0], None, "non-finite pose (NaN or inf)"),
+    ("inf position", [0, math.inf, 0], None, "non-finite pose (NaN or inf)"),
+    ("NaN quaternion", None, [1, math.nan, 0, 0], "non-finite pose (NaN or inf)"),
+    ("inf quaternion", None, [math.inf, 0, 0, 0], "non-finite pose (NaN or inf)"),
+    ("zero quaternion", None, [0, 0, 0, 0], "quaternion not of unit length"),
+    ("long quaternion", None, [1.2, 0, 0, 0], "quaternion not of unit length"),
+    ("1 km away", [1000.5, 0, 0], None, "position out of range"),
+    ("huge", [3e38, 3e38, 3e38], None, "position out of range"),
+    ("wrong shape", [0, 0], None, "malformed frame"),
+])
+def test_each_bad_source_frame_is_rejected_and_counted(what, pos, quat, category):
+    e = Estimator(SIM_FRAME)
+    good = _stream(e)
+    f = ned_frame(truth(0.05), 60_000)
+    if pos is not None:
+        f.pos = np.array(pos, float)
+    if quat is not None:
+        f.quat = np.array(quat, float)
+    est = e.update(f)
+    assert not est.accepted and est.reason
+    assert np.array_equal(est.pos, good.pos) and np.array_equal(est.quat, good.quat)
+    assert e.counters.rejected == 1 and e.counters.reasons == {category: 1}
+    assert e.counters.examples[category] == est.reason
+    assert e.update(ned_frame(truth(0.06), 70_000)).accepted       # the next good one is taken
+
+
+def test_range_limit_is_a_setting():
+    e = Estimator(config=EstimatorConfig(max_range_m=5.0))
+    assert not e.update(SourceFrame(1, np.array([6.0, 0, 0]), np.array([1.0, 0, 0, 0]))).accepted
+    assert e.update(SourceFrame(2, np.array([4.0, 0, 0]), np.array([1.0, 0, 0, 0]))).accepted
+
+
+finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-2, 2))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(-10**6, 10**7), st.lists(finite_or_not, min_size=3, max_size=3),
+                          st.lists(finite_or_not, min_size=4, max_size=4)), min_size=1, max_size=30))
+def test_no_garbage_ever_becomes_a_published_pose(frames):
+    # Whatever arrives, what the bridge would publish (estimates with a frame_utime) is finite
+    # and its quaternion is of unit length with w >= 0.
+    e = Estimator(SIM_FRAME)
+    for stamp, pos, quat in frames:
+        est = e.update(SourceFrame(stamp, np.array(pos), np.array(quat), frame="ned"))
+        if est.frame_utime:
+            m = est.to_lcm(123)
+            values = [*m.pos, *m.quat, *m.vel, *m.omega]
+            assert all(math.isfinite(v) for v in values)
+            assert abs(math.sqrt(sum(q * q for q in m.quat)) - 1) < 1e-9 and m.quat[0] >= 0
+    assert e.counters.accepted + e.counters.rejected == len(frames)
+
+
+class _ListSource(PoseSource):
+    kind = "test"
+
+    def __init__(self):
+        super().__init__()
+        self.connected = True
+
+
+class _Bus:
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, channel, msg):
+        self.sent.append((channel, msg))
+
+
+def test_bridge_counts_logs_once_and_reports_the_reason(caplog):
+    from mocap_bridge.__main__ import Bridge
+    from mocap_bridge.config import MocapConfig
+    src, bus = _ListSource(), _Bus()
+    bridge = Bridge(src, MocapConfig(calibration=SIM_FRAME), bus)
+    bridge.handle_frames([ned_frame(truth(0.0), 10_000)])
+    nan = [SourceFrame(20_000 + k, np.array([math.nan, 0, 0]), np.array([1.0, 0, 0, 0]), frame="ned")
+           for k in range(200)]
+    far = SourceFrame(30_000, np.array([5000.0, 0, 0]), np.array([1.0, 0, 0, 0]), frame="ned")
+    with caplog.at_level("WARNING", logger="mocap_bridge"):
+        for f in nan:
+            bridge.handle_frames([f])
+            bridge.log_bad_input(now=0.0)
+        bridge.handle_frames([far])
+        src.stats.count("ignored", "MAVLink message from another system or component", "from system 7")
+        bridge.handle_frames([])
+        bridge.log_bad_input(now=0.0)
+    lines = [r.getMessage() for r in caplog.records]
+    assert sum("non-finite" in t for t in lines) == 1          # 200 NaN frames, one line
+    assert sum("out of range" in t for t in lines) == 1 and sum("system 7" in t for t in lines) == 1
+    with caplog.at_level("WARNING", logger="mocap_bridge"):
+        bridge.log_bad_input(now=10.0)
+        bridge.log_bad_input(now=11.0)                          # nothing new: no second summary
+    summaries = [r.getMessage() for r in caplog.records if "since the last summary" in r.getMessage()]
+    assert len(summaries) == 1 and "201 rejected" in summaries[0] and "1 ignored" in summaries[0]
+    bridge.publish_status()
+    status = [m for ch, m in bus.sent if ch == "MOCAP_STATUS"][-1]
+    assert status.rejected == 201 and status.ignored == 1 and "system 7" in status.last_rejected
+    poses = [m for ch, m in bus.sent if ch == "BODY_POSE"]
+    assert len(poses) == 202 and all(np.isfinite(m.pos).all() for m in poses)
+    assert all(m.pos == poses[0].pos for m in poses)           # the held good pose, never garbage
+
+
+def test_source_and_estimator_settings_checked():
+    assert MavlinkSourceConfig.from_table({}).listen == MavlinkSourceConfig.listen
+    with pytest.raises(ConfigError, match="unknown key"):
+        MavlinkSourceConfig.from_table({"lisen": "127.0.0.1:1"})
+    with pytest.raises(ConfigError, match="system_id"):
+        MavlinkSourceConfig.from_table({"system_id": "one"})
+    with pytest.raises(ConfigError, match="0..255"):
+        MavlinkSourceConfig.from_table({"system_id": 300})
+    with pytest.raises(ConfigError, match="body"):
+        MotionCaptureSourceConfig.from_table("vicon", {"hostname": "h"})
+    c = MotionCaptureSourceConfig.from_table("mock", {"rigid_bodies": "dog(0,0,0,1,0,0,0)"})
+    assert c.hostname == "" and c.extra == {"rigid_bodies": "dog(0,0,0,1,0,0,0)"}
+    for bad in ({"rate_hz": math.nan}, {"max_missed": 2.5}, {"max_speed": "fast"}, {"max_range_m": 0.0},
+                {"recover_frames": True}):
+        with pytest.raises(ConfigError, match="estimator"):
+            EstimatorConfig.from_dict(bad, "[estimator]")
+
+
+def test_command_line_defaults_come_from_the_config_dataclasses():
+    from common.config import DEFAULT_MAVLINK
+    from mocap_bridge.__main__ import build_config
+    import argparse
+    assert MavlinkSourceConfig.listen == DEFAULT_MAVLINK
+    none = dict(source=None, listen=None, system_id=None, hostname=None, body=None, rate=None, max_missed=None)
+    vicon = REPO / "config" / "mocap_vicon.toml"
+    cfg = build_config(argparse.Namespace(config=str(vicon), **{**none, "source": "mavlink"}))
+    assert cfg.source == {"type": "mavlink"} and cfg.estimator.rate_hz == 100.0
+    cfg = build_config(argparse.Namespace(config=str(vicon), **{**none, "rate": 50.0}))
+    assert cfg.estimator.rate_hz == 50.0 and cfg.estimator.max_missed == 5

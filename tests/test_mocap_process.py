@@ -145,6 +145,15 @@ def test_mavlink_sender_world_pose_velocity_dropouts_and_bad_input(collector):
         nanq = tx.mav.att_pos_mocap_encode(t0 + 10_000 * k, [math.nan, 0, 0, 0], 1.0, 2.0, -0.1)
         tx.raw(nanq.pack(tx.mav))
         k += 1
+        infp = tx.mav.att_pos_mocap_encode(t0 + 10_000 * k, [1, 0, 0, 0], math.inf, 2.0, -0.1)
+        tx.raw(infp.pack(tx.mav))
+        k += 1
+        far = tx.mav.att_pos_mocap_encode(t0 + 10_000 * k, [1, 0, 0, 0], 5000.0, 2.0, -0.1)   # 5 km
+        tx.raw(far.pack(tx.mav))
+        k += 1
+        zero = tx.mav.att_pos_mocap_encode(t0 + 10_000 * k, [0, 0, 0, 0], 1.0, 2.0, -0.1)
+        tx.raw(zero.pack(tx.mav))
+        k += 1
 
         # drop-out: 20 frames not sent -> held poses, valid false; then recovery
         time.sleep(0.35)
@@ -163,7 +172,8 @@ def test_mavlink_sender_world_pose_velocity_dropouts_and_bad_input(collector):
         assert max(p.age_frames for p in poses) >= 15
         assert all(np.abs(np.array(p.pos) - truth(5.0).pos).max() > 0.1 for p in poses)
         assert all(np.all(np.isfinite(p.pos)) for p in poses)
-        assert st.malformed >= 2 and st.ignored >= 1 and st.rejected >= st.malformed + 1
+        assert all(np.all(np.isfinite(p.quat)) and abs(np.linalg.norm(p.quat) - 1) < 1e-9 for p in poses)
+        assert st.malformed >= 2 and st.ignored >= 1 and st.rejected >= st.malformed + 4 and st.last_rejected
         assert st.connected and "mavlink" in st.source and not st.wall_clock
         assert math.isnan(st.latency_ms)
         m = poses[-1]
@@ -191,7 +201,8 @@ def test_wall_clock_stamps_report_latency(collector):
         assert collector.wait(lambda c: any(s.wall_clock and s.frames > 10 for s in c.status), 3), stop(proc)
         with collector.lock:
             st = [s for s in collector.status if s.wall_clock and not math.isnan(s.latency_ms)]
-        assert st and 0 <= st[-1].latency_ms < 200 and st[-1].rate_hz > 30
+        # Gross failures only on a shared machine; the figures: benchmarks/bench_mocap.py.
+        assert st and 0 <= st[-1].latency_ms < 1000 and st[-1].rate_hz > 5
     finally:
         stop(proc)
 

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.errors import KinematicsError
-from common.frames import Pose, quat_from_rpy
+from common.frames import Pose, quat_from_rpy, quat_to_matrix
 from common.kinematics import feet_body, feet_world, ik_body, leg_fk, leg_ik, pinocchio_model
 from common.model import JOINT_NAMES, LEGS, load_model, standing_pose
 
@@ -103,8 +103,7 @@ def leg_q(leg):
 
 def below_hip(leg, q, foot):
     """Foot below the hip in the rolled leg plane: the branch the closed form prefers."""
-    from common.kinematics import _rx
-    d = _rx(q[0]).T @ (foot - MODEL.legs[leg].hip)
+    d = quat_to_matrix(quat_from_rpy(q[0], 0.0, 0.0)).T @ (foot - MODEL.legs[leg].hip)
     return d[2] < -0.005
 
 

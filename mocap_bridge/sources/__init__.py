@@ -57,14 +57,22 @@ class SourceStats:
     malformed: int = 0          # undecodable bytes, bad CRC, truncated packets
     ignored: int = 0            # other system ids, other message types or bodies
     errors: int = 0             # failed connects / reads
-    last_error: str = ""
-    reasons: Counter = field(default_factory=Counter)
+    last_error: str = ""        # the latest malformed input or failure
+    last_reason: str = ""       # the latest bad input of any kind, ignored ones included
+    reasons: Counter = field(default_factory=Counter)   # per fixed category, bounded
+    examples: dict = field(default_factory=dict)         # category -> its first case, for the log
 
-    def count(self, what: str, reason: str) -> None:
+    def count(self, what: str, category: str, detail: str = "") -> None:
+        """One bad input under counter `what`; `category` is a fixed name (the counters and
+        the log stay bounded whatever arrives), `detail` the text of this case."""
         setattr(self, what, getattr(self, what) + 1)
-        self.reasons[reason] += 1
+        text = detail or category
+        self.reasons[category] += 1
+        if what != "errors":      # failures are logged where they are raised
+            self.examples.setdefault(category, text)
+        self.last_reason = text
         if what != "ignored":
-            self.last_error = reason
+            self.last_error = text
 
 
 class PoseSource:

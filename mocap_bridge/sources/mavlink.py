@@ -1,17 +1,18 @@
 """MAVLink source: ATT_POS_MOCAP and VISION_POSITION_ESTIMATE over UDP (pymavlink).
 
 The simulator (sim_bridge) and mocap computers that forward poses send these messages to
-a UDP port; the bridge listens there (default 127.0.0.1:14551). Poses are NED in the
+a UDP port; the bridge listens there (common.config.DEFAULT_MAVLINK by default). Poses are NED in the
 mocap system's frame, quaternion (w, x, y, z); VISION_POSITION_ESTIMATE carries roll, pitch,
 yaw instead (converted here). Each datagram is parsed on its own, so a truncated packet
 cannot swallow the start of the next one.
 
-Configuration ([source] table): listen = "HOST:PORT", system_id (0 = any; default 1),
-component_id (0 = any; default), messages = [...] (default both).
+Configuration ([source] table): mocap_bridge.config.MavlinkSourceConfig (listen, system_id,
+component_id, messages, body).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import socket
@@ -23,14 +24,10 @@ import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from common.config import parse_hostport  # noqa: E402
-from common.errors import ConfigError  # noqa: E402
 from common.frames import quat_from_rpy  # noqa: E402
 
+from ..config import MavlinkSourceConfig  # noqa: E402
 from . import PoseSource, SourceError, SourceFrame  # noqa: E402
-
-DEFAULT_LISTEN = "127.0.0.1:14551"
-MESSAGES = ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE")
-_KEYS = {"type", "listen", "system_id", "component_id", "messages", "body", "frame"}
 
 
 class MavlinkSource(PoseSource):
@@ -38,20 +35,12 @@ class MavlinkSource(PoseSource):
 
     def __init__(self, kind: str = "mavlink", cfg: dict | None = None):
         super().__init__()
-        cfg = dict(cfg or {})
-        unknown = set(cfg) - _KEYS
-        if unknown:
-            raise ConfigError(f"[source] for mavlink: unknown key(s) {sorted(unknown)}; "
-                              f"allowed: {sorted(_KEYS - {'type'})}")
-        self.host, self.port = parse_hostport(cfg.get("listen", DEFAULT_LISTEN), "mavlink listen address",
-                                              allow_zero_port=True)
-        self.system_id = int(cfg.get("system_id", 1))
-        self.component_id = int(cfg.get("component_id", 0))
-        self.messages = tuple(cfg.get("messages", MESSAGES))
-        bad = set(self.messages) - set(MESSAGES)
-        if bad:
-            raise ConfigError(f"mavlink messages {sorted(bad)} not supported; use {list(MESSAGES)}")
-        self.body_name = str(cfg.get("body", ""))
+        c = MavlinkSourceConfig.from_table(dict(cfg or {}))
+        self.host, self.port = parse_hostport(c.listen, "mavlink listen address", allow_zero_port=True)
+        self.system_id = c.system_id
+        self.component_id = c.component_id
+        self.messages = c.messages
+        self.body_name = c.body
         self.sock: socket.socket | None = None
         self.packets = 0
 
@@ -71,7 +60,7 @@ class MavlinkSource(PoseSource):
             s.bind((self.host, self.port))
         except OSError as e:
             s.close()
-            self.stats.count("errors", f"cannot listen on udp {self.host}:{self.port}: {e}")
+            self.stats.count("errors", "cannot listen", f"cannot listen on udp {self.host}:{self.port}: {e}")
             raise SourceError(f"mavlink source: cannot listen on udp {self.host}:{self.port}: {e}") from e
         s.setblocking(False)
         self.sock = s
@@ -109,33 +98,38 @@ class MavlinkSource(PoseSource):
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception as e:            # pymavlink raises several types on bad input
-            self.stats.count("malformed", f"undecodable MAVLink datagram ({type(e).__name__}: {e})")
+            self.stats.count("malformed", "undecodable MAVLink datagram",
+                             f"undecodable MAVLink datagram ({type(e).__name__}: {e})")
             return []
         out, bad = [], None
         for m in msgs:
             kind = m.get_type()
             if kind == "BAD_DATA":
-                bad = bad or f"bad MAVLink data ({getattr(m, 'reason', 'bad data')})"
+                bad = bad or ("bad MAVLink data", f"bad MAVLink data ({m.reason})")
                 continue
             if kind not in self.messages:
-                self.stats.count("ignored", f"MAVLink {kind} ignored")
+                self.stats.count("ignored", "MAVLink message of another type", f"MAVLink {kind} ignored")
                 continue
             sysid, compid = m.get_srcSystem(), m.get_srcComponent()
             if (self.system_id and sysid != self.system_id) or (self.component_id and compid != self.component_id):
-                self.stats.count("ignored", f"{kind} from system {sysid} component {compid} ignored "
-                                            f"(listening to system {self.system_id})")
+                self.stats.count("ignored", "MAVLink message from another system or component",
+                                 f"{kind} from system {sysid} component {compid} ignored "
+                                 f"(listening to system {self.system_id or 'any'}, "
+                                 f"component {self.component_id or 'any'})")
                 continue
             if kind == "ATT_POS_MOCAP":
                 stamp, quat = int(m.time_usec), np.array(m.q, float)
-            else:
+            elif all(math.isfinite(v) for v in (m.roll, m.pitch, m.yaw)):
                 stamp, quat = int(m.usec), quat_from_rpy(m.roll, m.pitch, m.yaw)
+            else:             # the estimator rejects it as non-finite, and counts it
+                stamp, quat = int(m.usec), np.full(4, np.nan)
             if stamp == 0:   # sender without a clock: stamp on arrival
                 stamp = time.time_ns() // 1000
             out.append(SourceFrame(stamp, np.array([m.x, m.y, m.z], float), quat,
                                    self.body_name, "ned", recv_ns))
-        left = len(parser.buf) - parser.buf_index
+        left = parser.buf_len()
         if left > 0:
-            bad = bad or f"truncated MAVLink packet ({left} bytes left over)"
+            bad = bad or ("truncated MAVLink packet", f"truncated MAVLink packet ({left} bytes left over)")
         if bad:   # one count per datagram, however many bytes were bad
-            self.stats.count("malformed", bad)
+            self.stats.count("malformed", *bad)
         return out

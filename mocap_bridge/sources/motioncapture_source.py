@@ -7,12 +7,11 @@ and OptiTrack back ends block in connect), so the package runs in a small worker
 that writes one JSON line per frame; the bridge can then time out, say which host did not
 answer, kill the worker and retry, without freezing.
 
-Configuration ([source] table): type (vicon|optitrack|qualisys|vrpn|mock), hostname,
-body (rigid-body name; for mock the first body when empty), connect_timeout (s, default 5),
-stall_timeout (s without any frame before the source counts as failed, default 2); any
-other key is passed to motioncapture.connect as a string (port, rigid_bodies for mock,
-...). The package exposes no frame time stamp, so frames are stamped with the worker's wall
-clock when waitForNextFrame returns.
+Configuration ([source] table): mocap_bridge.config.MotionCaptureSourceConfig (type,
+hostname, body, connect_timeout, stall_timeout); any other key is passed to
+motioncapture.connect as a string (port, rigid_bodies for mock, ...). The package exposes
+no frame time stamp, so frames are stamped with the worker's wall clock when
+waitForNextFrame returns.
 """
 
 from __future__ import annotations
@@ -27,31 +26,23 @@ import time
 
 import numpy as np
 
-from common.errors import ConfigError
-
+from ..config import MotionCaptureSourceConfig
 from . import PoseSource, SourceError, SourceFrame
 
 log = logging.getLogger(__name__)
-
-TYPES = ("vicon", "optitrack", "qualisys", "vrpn", "mock")
-_OWN_KEYS = {"type", "body", "connect_timeout", "stall_timeout", "frame"}
 
 
 class MotionCaptureSource(PoseSource):
     def __init__(self, kind: str, cfg: dict | None = None):
         super().__init__()
-        if kind not in TYPES:
-            raise ConfigError(f"motioncapture type {kind!r} unknown; use one of {list(TYPES)}")
-        cfg = dict(cfg or {})
+        c = MotionCaptureSourceConfig.from_table(kind, dict(cfg or {}))
         self.kind = kind
-        self.body_name = str(cfg.get("body", ""))
-        if not self.body_name and kind != "mock":
-            raise ConfigError(f"[source] for {kind}: give the rigid body's name as body = \"...\"")
-        self.connect_timeout = float(cfg.get("connect_timeout", 5.0))
-        self.stall_timeout = float(cfg.get("stall_timeout", 2.0))
-        self.hostname = str(cfg.get("hostname", "localhost" if kind != "mock" else ""))
-        self.mc_cfg = {k: _as_str(v) for k, v in cfg.items() if k not in _OWN_KEYS}
-        if kind != "mock":
+        self.body_name = c.body
+        self.connect_timeout = c.connect_timeout
+        self.stall_timeout = c.stall_timeout
+        self.hostname = c.hostname
+        self.mc_cfg = {k: _as_str(v) for k, v in c.extra.items()}
+        if self.hostname:
             self.mc_cfg["hostname"] = self.hostname
         self.proc: subprocess.Popen | None = None
         self._buf = b""
@@ -105,8 +96,13 @@ class MotionCaptureSource(PoseSource):
                                           error=f"rigid body {self.body_name!r} not tracked "
                                                 f"(tracked: {', '.join(self.tracked_names) or 'none'})"))
                 continue
-            frames.append(SourceFrame(int(msg["t"]), np.array(pose[:3], float), np.array(pose[3:], float),
-                                      msg.get("name", self.body_name), "zup", recv_ns, True))
+            try:
+                frame = SourceFrame(int(msg["t"]), np.array(pose[:3], float), np.array(pose[3:], float),
+                                    str(msg.get("name", self.body_name)), "zup", recv_ns, True)
+            except (TypeError, ValueError):
+                self.stats.count("malformed", "unreadable line from the motioncapture worker")
+                continue
+            frames.append(frame)
         if not self.connected:
             if time.monotonic() > self._connect_deadline:
                 self._fail(f"cannot connect: no answer within {self.connect_timeout:g} s "
@@ -136,7 +132,7 @@ class MotionCaptureSource(PoseSource):
             stderr = f" [{stderr[0]}]" if stderr else ""
         self.close()
         text = f"{self.describe()}: {what}{stderr}"
-        self.stats.count("errors", text)
+        self.stats.count("errors", "source failed", text)
         raise SourceError(text)
 
     def _lines(self, timeout: float):
