@@ -32,6 +32,7 @@ from common.errors import ConfigError
 from common.mit_protocol import HOST_ID, REPLY_LEN
 
 MAX_DATAGRAM = 4096
+INTERFACE = "trajlib_udp_multicast"     # the name pyproject.toml registers for can.Bus
 
 
 class BatchUdpMulticastBus(can.BusABC):
@@ -151,7 +152,8 @@ def open_batch_bus(name: str, bus_config):
     except ValueError:
         return None
     try:
-        return BatchUdpMulticastBus(bus_config.channel, bus_config.port, hop_limit=0, name=name)
+        return can.Bus(interface=INTERFACE, channel=bus_config.channel, port=bus_config.port,
+                       hop_limit=0, name=name)
     except can.CanError as e:
         raise ConfigError(f"cannot open CAN bus '{name}' (udp_multicast {bus_config.channel}:"
                           f"{bus_config.port}): {e}") from e
