@@ -1,7 +1,7 @@
 """Walking benchmark: speed over rough boards, and the executor's timing.
 
 Part 1 (in-process, simulated time, repeatable): the executor core walks on the simulator
-core through the driver's CAN frames and the mocap estimator (executor/harness.py), on flat
+core through the driver's CAN frames and the mocap estimator (tools/harness.py), on flat
 ground and rough courses; distance, speed, falls, and the core's compute time per tick.
 --matrix: falls and speed over 18 rough-course runs per setting (--compare adds settings,
 --latency adds the real stack's delays to the in-process loop).
@@ -34,7 +34,7 @@ def courses(include_real: bool):
 def harness_row(spec, terrain_dir, vx, duration, start_y=None, gait=None, latency=None):
     from executor.core import ExecutorConfig
     from executor.gait import GaitConfig
-    from executor.harness import Harness
+    from tools.harness import Harness
     h = Harness(spec, start=(0.25, start_y, 0.0), terrain_dir=terrain_dir,
                 executor=ExecutorConfig(gait=GaitConfig(**(gait or {}))), latency=latency)
     times = []
@@ -88,11 +88,11 @@ def _matrix_run(job):
 
 def parse_setting(text: str, latency=None) -> tuple[dict, object]:
     """'stance_x=0.06,max_stride=0.13' -> (GaitConfig overrides, Latency or None). The keys
-    pose_s and command_s set the harness's latency (executor/harness.py Latency); `latency`
+    pose_s and command_s set the harness's latency (tools/harness.py Latency); `latency`
     is the one to start from."""
     import dataclasses
     from executor.gait import GaitConfig
-    from executor.harness import Latency
+    from tools.harness import Latency
     gait, lat = {}, {}
     for item in filter(None, (t.strip() for t in text.split(","))):
         key, _, value = item.partition("=")
@@ -153,11 +153,11 @@ def main(argv=None) -> int:
                     help="with --matrix: also these GaitConfig (or latency) overrides, side by side (repeatable)")
     ap.add_argument("--latency", action="store_true",
                     help="with --matrix: the in-process loop with the real stack's delays "
-                         "(executor.harness.STACK_LATENCY)")
+                         "(tools.harness.STACK_LATENCY)")
     args = ap.parse_args(argv)
     if (args.latency or args.compare) and not args.matrix:
         ap.error("--latency and --compare go with --matrix")
-    from executor.harness import STACK_LATENCY
+    from tools.harness import STACK_LATENCY
     base = STACK_LATENCY if args.latency else None
     settings = [("defaults" + (" with the stack's latency" if base else ""), ({}, base))] + \
         [(c, parse_setting(c, base)) for c in args.compare]

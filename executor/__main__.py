@@ -3,130 +3,114 @@
 A thin shell around executor.core.ExecutorCore: it subscribes to JOINT_STATE, BODY_POSE,
 TELEOP, ESTOP and EXECUTOR_COMMAND, runs one core tick every 10 ms on absolute deadlines
 (common.rate.RateLoop), publishes JOINT_COMMAND each tick and EXECUTOR_STATUS at 20 Hz.
-Ages of the inputs are measured here, on the monotonic clock, and handed to the core as
-numbers; the core never sees a socket or a clock.
+Every message goes to executor.inputs.Inputs with its arrival time on the monotonic clock;
+it validates the message and builds each tick's TickInput, the same path the in-process
+harness takes. The core never sees a socket or a clock.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import logging
 import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
-import numpy as np
-
-from common.bus import Bus, Latest, now_utime
+from common.bus import Bus, now_utime
 from common.config import positive_float
 from common.errors import TrajlibError
-from common.frames import Pose, quat_normalize
 from common.rate import RateLoop, add_rt_priority_option, set_realtime
 from common.logs import setup_logging
 from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_t,
                       joint_state_t, teleop_t)
 
 from .core import MODE_NAMES, ExecutorConfig, ExecutorCore, TickInput, warm_up
-from .safety import SafetyConfig
+from .inputs import Inputs
+from .safety import JointCommand
 
 log = logging.getLogger("executor")
 
-FAULT_STALE = joint_state_t.FAULT_NO_REPLY | joint_state_t.FAULT_DISABLED
-COMMANDS = ("stand", "walk", "limp", "reset")
+SUBSCRIPTIONS = {"JOINT_STATE": joint_state_t, "BODY_POSE": body_pose_t, "TELEOP": teleop_t,
+                 "ESTOP": estop_t, "EXECUTOR_COMMAND": executor_command_t}
+ERROR_LOG_INTERVAL = 5.0          # s between warnings of repeated tick errors or safety notes
+
+
+@dataclass(frozen=True)
+class ShellConfig:
+    """The process's own settings; the core's are in ExecutorConfig and SafetyConfig."""
+    rate: float = 100.0               # tick rate, Hz
+    status_rate: float = 20.0         # EXECUTOR_STATUS rate, Hz
+    terrain: str = "flat"             # terrain spec of the map the robot walks on
+    terrain_dir: str | None = None    # folder of the real LittleDog boards
 
 
 def parse_args(argv):
+    shell, core, safety = ShellConfig(), ExecutorConfig(), ExecutorConfig().safety
     ap = argparse.ArgumentParser(
         prog="trajlib executor",
         description="The 100 Hz executor: stands the robot up, walks it under teleoperation "
                     "(a statically stable crawl with footholds chosen on the terrain map) and "
-                    "keeps it safe (stale state: hold, then damp; ESTOP; tilt beyond 0.5 rad). "
-                    "Reads JOINT_STATE, BODY_POSE, TELEOP, ESTOP, EXECUTOR_COMMAND; publishes "
-                    "JOINT_COMMAND (100 Hz) and EXECUTOR_STATUS (20 Hz). LCM URL from "
-                    "LCM_DEFAULT_URL.")
-    ap.add_argument("--terrain", default="flat", help="terrain spec of the map the robot walks on "
-                    "(common.terrain.load_terrain; default flat)")
-    ap.add_argument("--terrain-dir", default=None, help="folder of the real LittleDog boards")
-    ap.add_argument("--no-autostand", action="store_true",
+                    f"keeps it safe (stale state: hold, then damp; ESTOP; tilt beyond {safety.max_tilt:g} rad). "
+                    "Reads JOINT_STATE, BODY_POSE, TELEOP, ESTOP, EXECUTOR_COMMAND (each message's "
+                    "values checked; bad ones are counted in EXECUTOR_STATUS and never acted on); "
+                    f"publishes JOINT_COMMAND ({shell.rate:g} Hz) and EXECUTOR_STATUS ({shell.status_rate:g} Hz). "
+                    "LCM URL from LCM_DEFAULT_URL.")
+    ap.add_argument("--terrain", default=shell.terrain, help="terrain spec of the map the robot walks on "
+                    f"(common.terrain.load_terrain; default {shell.terrain})")
+    ap.add_argument("--terrain-dir", default=shell.terrain_dir, help="folder of the real LittleDog boards")
+    ap.add_argument("--no-autostand", action="store_true", default=not core.autostand,
                     help="stay limp until an EXECUTOR_COMMAND 'stand' (or 'walk') arrives")
-    ap.add_argument("--rate", type=positive_float, default=100.0, help="tick rate, Hz (default 100)")
-    ap.add_argument("--stale-ms", type=positive_float, default=50.0,
-                    help="BODY_POSE or JOINT_STATE older than this: hold (default 50)")
-    ap.add_argument("--damp-ms", type=positive_float, default=300.0,
-                    help="... stale this long: damp (default 300)")
-    ap.add_argument("--status-rate", type=positive_float, default=20.0, help="EXECUTOR_STATUS rate, Hz")
+    ap.add_argument("--rate", type=positive_float, default=shell.rate, help=f"tick rate, Hz (default {shell.rate:g})")
+    ap.add_argument("--stale-ms", type=positive_float, default=safety.stale_after * 1e3,
+                    help=f"BODY_POSE or JOINT_STATE older than this: hold (default {safety.stale_after * 1e3:g})")
+    ap.add_argument("--damp-ms", type=positive_float, default=safety.damp_after * 1e3,
+                    help=f"... stale this long: damp (default {safety.damp_after * 1e3:g})")
+    ap.add_argument("--status-rate", type=positive_float, default=shell.status_rate,
+                    help=f"EXECUTOR_STATUS rate, Hz (default {shell.status_rate:g})")
     add_rt_priority_option(ap, "delay a tick")
     ap.add_argument("--duration", type=positive_float, default=None, help="exit after this many seconds")
     return ap.parse_args(argv)
 
 
+def configs(args) -> tuple[ShellConfig, ExecutorConfig]:
+    """The shell's and the core's settings from the parsed command line."""
+    shell = ShellConfig(rate=args.rate, status_rate=args.status_rate, terrain=args.terrain,
+                        terrain_dir=args.terrain_dir)
+    base = ExecutorConfig()
+    safety = dataclasses.replace(base.safety, stale_after=args.stale_ms / 1e3, damp_after=args.damp_ms / 1e3)
+    return shell, dataclasses.replace(base, autostand=not args.no_autostand, safety=safety)
+
+
 class Shell:
-    def __init__(self, args):
+    def __init__(self, args, clock=time.monotonic):
         from common.terrain import load_terrain
         self.args = args
-        terrain = load_terrain(args.terrain, args.terrain_dir)
-        safety = SafetyConfig(stale_after=args.stale_ms / 1e3, damp_after=args.damp_ms / 1e3)
-        config = ExecutorConfig(autostand=not args.no_autostand, safety=safety)
+        self.shell_cfg, config = configs(args)
+        terrain = load_terrain(self.shell_cfg.terrain, self.shell_cfg.terrain_dir)
         warm_up(config, terrain)
         self.core = ExecutorCore(config, terrain=terrain)
+        self.clock = clock                 # arrival times of messages, on the ticks' clock
+        self.inputs = Inputs()
         self.bus = Bus()
-        self.joints = Latest(self.bus, "JOINT_STATE", joint_state_t)
-        self.pose = Latest(self.bus, "BODY_POSE", body_pose_t)
-        self.teleop = Latest(self.bus, "TELEOP", teleop_t)
-        self._lock = threading.Lock()
-        self._estop = (False, "")
-        self._requests: list[str] = []
-        self.bus.subscribe("ESTOP", estop_t, self._on_estop)
-        self.bus.subscribe("EXECUTOR_COMMAND", executor_command_t, self._on_command)
+        for channel, msg_type in SUBSCRIPTIONS.items():
+            self.bus.subscribe(channel, msg_type, self._on_message)
         self.stop = threading.Event()
-        self.loop = RateLoop(args.rate)
+        self.loop = RateLoop(self.shell_cfg.rate)
         self.seq = 0
         self.notes = 0                   # ticks whose command the safety post-check changed
         self._stats, self._stats_tick = None, 0
         self._last_note_log = -1e9
+        self._last_error_log = -1e9
 
-    def _on_estop(self, msg, _ch):
-        with self._lock:
-            if msg.stop:
-                self._estop = (True, msg.reason or "ESTOP")
-            elif self._estop[0]:
-                self._estop = (False, "")
-                self._requests.append("reset")
-
-    def _on_command(self, msg, _ch):
-        if msg.command not in COMMANDS:
-            log.warning("EXECUTOR_COMMAND %r ignored: not one of %s", msg.command, COMMANDS)
-            return
-        with self._lock:
-            self._requests.append(msg.command)
+    def _on_message(self, msg, channel):
+        self.inputs.receive(channel, msg, self.clock())
 
     def _input(self, t: float) -> TickInput:
-        inp = TickInput(t=t)
-        js = self.joints.get()
-        if js is not None:
-            m = js.msg
-            inp.q, inp.qd = np.array(m.q), np.array(m.qd)
-            faulted = any(f & FAULT_STALE for f in m.fault)
-            inp.joint_age = np.inf if faulted else t - js.recv_monotonic
-        bp = self.pose.get()
-        if bp is not None:
-            m = bp.msg
-            try:
-                inp.body = Pose(np.array(m.pos), quat_normalize(np.array(m.quat)))
-                inp.pose_valid = bool(m.valid)
-            except ValueError:
-                inp.pose_valid = False
-            inp.pose_age = t - bp.recv_monotonic
-        tp = self.teleop.get()
-        if tp is not None:
-            inp.teleop = (tp.msg.vx, tp.msg.vy, tp.msg.yaw_rate)
-            inp.teleop_age = t - tp.recv_monotonic
-        with self._lock:
-            inp.estop, inp.estop_reason = self._estop
-            inp.request = self._requests.pop(0) if self._requests else None
-        return inp
+        return self.inputs.tick_input(t)
 
     def _publish_command(self, cmd):
         self.bus.publish("JOINT_COMMAND", cmd.to_lcm(now_utime(), self.seq))
@@ -134,7 +118,7 @@ class Shell:
 
     def _publish_status(self, out, inp):
         # The percentiles cost a few milliseconds: once a second, not in every status tick.
-        if self._stats is None or self.loop.ticks - self._stats_tick >= self.args.rate:
+        if self._stats is None or self.loop.ticks - self._stats_tick >= self.shell_cfg.rate:
             self._stats, self._stats_tick = self.loop.stats(), self.loop.ticks
         s = self._stats
         m = executor_status_t()
@@ -144,15 +128,22 @@ class Shell:
         m.reason = out.reason
         m.step = out.step
         m.stance = [bool(x) for x in out.stance]
-        m.body_pos = (inp.body.pos.tolist() if inp.body is not None else [0.0] * 3)
-        m.pose_fresh = bool(inp.pose_valid and inp.pose_age <= self.core.cfg.safety.stale_after)
-        m.joints_fresh = bool(inp.joint_age <= self.core.cfg.safety.stale_after)
+        m.body_pos = (inp.body.pos.tolist() if inp is not None and inp.body is not None else [0.0] * 3)
+        stale_after = self.core.cfg.safety.stale_after
+        m.pose_fresh = bool(inp is not None and inp.pose_valid and inp.pose_age <= stale_after)
+        m.joints_fresh = bool(inp is not None and inp.joint_age <= stale_after)
         m.ticks, m.late_ticks = s.ticks, s.late_ticks
         m.period_mean_ms, m.period_p99_ms = s.period_mean * 1e3, s.period_p99 * 1e3
         m.period_err_p50_ms, m.period_err_p99_ms = s.period_err_p50 * 1e3, s.period_err_p99 * 1e3
         m.period_err_max_ms = s.period_err_max * 1e3
         m.compute_p50_ms = s.compute_p50 * 1e3
         m.compute_p99_ms, m.compute_max_ms = s.compute_p99 * 1e3, s.compute_max * 1e3
+        bad = self.inputs.bad
+        m.bad_messages = self.inputs.bad_total
+        m.bad_joint_state, m.bad_body_pose, m.bad_teleop = bad["JOINT_STATE"], bad["BODY_POSE"], bad["TELEOP"]
+        m.bad_estop, m.bad_command = bad["ESTOP"], bad["EXECUTOR_COMMAND"]
+        m.last_bad_message = self.inputs.last_bad
+        m.tick_errors, m.last_tick_error = self.core.tick_errors, self.core.last_tick_error
         self.bus.publish("EXECUTOR_STATUS", m)
 
     def run(self) -> int:
@@ -161,24 +152,19 @@ class Shell:
         gc.collect()
         gc.freeze()
         self.bus.start()
-        every = max(1, int(round(self.args.rate / self.args.status_rate)))
+        every = max(1, int(round(self.shell_cfg.rate / self.shell_cfg.status_rate)))
         t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
         last_mode = None
         while not self.stop.is_set():
             t = self.loop.wait()
             if t_end is not None and t >= t_end:
                 break
-            inp = self._input(t)
-            out = self.core.tick(inp)
+            inp, out = self.step(t)
             self._publish_command(out.command)
             if out.mode != last_mode:
                 log.info("mode %s: %s", MODE_NAMES[out.mode], out.reason)
                 last_mode = out.mode
-            if out.safety_note:
-                self.notes += 1
-                if t - self._last_note_log > 5.0:
-                    log.warning("safety: %s (%d ticks so far)", out.safety_note, self.notes)
-                    self._last_note_log = t
+            self._report(t, out)
             if self.loop.ticks % every == 0:
                 self._publish_status(out, inp)
         self._shutdown()
@@ -188,10 +174,28 @@ class Shell:
                  s.period_err_p99 * 1e3, s.period_err_max * 1e3, s.compute_p99 * 1e3, s.compute_max * 1e3)
         return 0
 
+    def step(self, t: float):
+        """One tick: the input from the latest messages, the core's output. Never raises: a
+        failure outside the core's own guard (building the input) damps the same way."""
+        try:
+            inp = self._input(t)
+        except Exception as e:          # a bad value must not end the loop
+            return None, self.core.fail(f"tick input failed: {type(e).__name__}: {e}")
+        return inp, self.core.tick(inp)
+
+    def _report(self, t: float, out) -> None:
+        if out.error and t - self._last_error_log > ERROR_LOG_INTERVAL:
+            log.error("%s (%d ticks so far); damping", out.error, self.core.tick_errors)
+            self._last_error_log = t
+        if out.safety_note:
+            self.notes += 1
+            if t - self._last_note_log > ERROR_LOG_INTERVAL:
+                log.warning("safety: %s (%d ticks so far)", out.safety_note, self.notes)
+                self._last_note_log = t
+
     def _shutdown(self):
         # Leave the robot damped, not holding a pose nobody watches; the driver's watchdog
         # would get there too, 50 ms later.
-        from .safety import JointCommand
         for _ in range(3):
             self._publish_command(JointCommand.damping(self.core.cfg.safety.damp_kd))
             time.sleep(0.01)

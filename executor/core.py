@@ -4,10 +4,12 @@ The same core runs inside the 100 Hz process (executor/__main__.py) and inside a
 in-process harness that steps the simulator as fast as it can. Each tick starts from a
 zeroed (limp) command; the safety layer runs before and after the controller.
 
-Modes: limp, stand (rise by cubic splines to the standing pose, then hold the feet where
+Modes (lcmtypes.executor_status_t.MODE_*), one state object each after Cheetah-Software's
+FSM_State: limp, stand (rise by cubic splines to the standing pose, then hold the feet where
 they are), walk (teleoperation or a footstep plan through the crawl), playback (the place
 for library playback: the nearest-step policy arrives with the planner), hold (state went
-stale: keep the last set-points), damp, e-stop (latched until reset).
+stale: keep the last set-points), damp, e-stop (latched until reset). A tick that raises
+returns damping with the reason instead of raising out of the loop.
 """
 
 from __future__ import annotations
@@ -19,16 +21,16 @@ import numpy as np
 from common.frames import Pose, quat_from_rpy, quat_to_rpy
 from common.kinematics import feet_world
 from common.model import load_model, standing_pose
-from lcmtypes import joint_command_t
+from lcmtypes import executor_status_t, joint_command_t
 
 from .gait import CrawlGait, GaitConfig
 from .statics import gravity_torques
 from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action
 from .spline import CubicSpline
 
-LIMP, STAND, WALK, PLAYBACK, DAMP, ESTOP, HOLD = range(7)     # executor_status_t.MODE_*
-MODE_NAMES = {LIMP: "limp", STAND: "stand", WALK: "walk", PLAYBACK: "playback", DAMP: "damp",
-              ESTOP: "estop", HOLD: "hold"}
+M = executor_status_t
+# "limp", "stand", ... by the contract's MODE_* constants, for EXECUTOR_STATUS.mode_name.
+MODE_NAMES = {getattr(M, n): n[len("MODE_"):].lower() for n in dir(M) if n.startswith("MODE_")}
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,11 @@ class ExecutorConfig:
     stand_speed: float = 0.8             # peak joint speed while rising, rad/s
     autostand: bool = True
     teleop_timeout: float = 0.5          # TELEOP older than this counts as zero velocity
+    # Teleop velocities are clipped to these before the gait sees them: far above what the
+    # crawl makes (the gait limits its stride itself), but finite, so that no product in
+    # the step planning overflows.
+    teleop_max_speed: float = 0.5        # m/s, vx and vy
+    teleop_max_yaw_rate: float = 1.0     # rad/s
     body_ki: float = 1.5                 # integral correction of the body pose, 1/s
     body_i_max: float = 0.02             # m (and rad for roll/pitch)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
@@ -71,52 +78,197 @@ class TickOutput:
     body_target: Pose | None = None
     feet_target: np.ndarray | None = None
     safety_note: str = ""               # what the post-check changed in the command, if anything
+    error: str = ""                     # why the tick failed (and damped), if it did
+
+
+@dataclass
+class Control:
+    """What a mode's run() produces for one tick, before the safety post-check."""
+    command: JointCommand
+    stance: np.ndarray = field(default_factory=lambda: np.ones(4, bool))
+    body_target: Pose | None = None
+    feet_target: np.ndarray | None = None
+
+
+class ModeState:
+    """One mode, in the shape of Cheetah-Software's FSM_State: on_enter, run, check_transition
+    (after run, on what it did), on_exit. The core's safety pre-check and operator requests
+    choose the mode before run; the safety post-check looks at the command after it."""
+
+    mode = M.MODE_LIMP
+
+    def __init__(self, core: "ExecutorCore"):
+        self.core = core
+
+    def on_enter(self, inp: TickInput, prev: int) -> None:
+        pass
+
+    def run(self, inp: TickInput, dt: float) -> Control:
+        return Control(JointCommand.zero())          # every tick starts from limp
+
+    def check_transition(self, inp: TickInput) -> tuple[int, str] | None:
+        return None
+
+    def on_exit(self, inp: TickInput) -> None:
+        pass
+
+
+class LimpState(ModeState):
+    mode = M.MODE_LIMP
+
+
+class StandState(ModeState):
+    """Rise by a cubic spline to the standing pose, then hold the feet where they are."""
+
+    mode = M.MODE_STAND
+
+    def on_enter(self, inp, prev):
+        c = self.core
+        if prev in (M.MODE_LIMP, M.MODE_DAMP):       # from the ground: rise; else already up
+            c.holding = False
+            c.spline = CubicSpline.with_speed(inp.q, standing_pose(), c.cfg.stand_speed)
+            c.spline_t0 = inp.t
+
+    walk_ready = False               # this tick held the feet (the rise ended before it)
+
+    def run(self, inp, dt):
+        c = self.core
+        c.gait_clock += dt
+        self.walk_ready = c.holding
+        if not c.holding:
+            q, qd = c.spline(inp.t - c.spline_t0)
+            cmd = c.pd(q, qd)
+            if c.spline.done(inp.t - c.spline_t0):
+                c.begin_hold_feet(inp)
+            return Control(cmd)
+        c.gait.set_velocity(0.0, 0.0, 0.0)
+        cmd, out = c.gait_command(inp, dt)
+        return Control(cmd, body_target=out.body, feet_target=out.feet)
+
+    def check_transition(self, inp):
+        c = self.core
+        if self.walk_ready and (np.any(np.abs(c.velocity) > 1e-4) or c.gait.queue):
+            return M.MODE_WALK, "walking"
+        return None
+
+
+class WalkState(ModeState):
+    """The crawl, under teleoperation or a footstep plan."""
+
+    mode = M.MODE_WALK
+
+    def run(self, inp, dt):
+        c = self.core
+        c.gait_clock += dt
+        c.gait.set_velocity(*c.velocity)
+        cmd, out = c.gait_command(inp, dt)
+        return Control(cmd, out.stance, out.body, out.feet)
+
+    def check_transition(self, inp):
+        g = self.core.gait
+        if g.idle and not g.wants_to_move():        # the step under way finished first
+            return M.MODE_STAND, "standing"
+        return None
+
+
+class PlaybackState(ModeState):
+    """Library playback (nearest-step policy, integral controller) plugs in here."""
+
+    mode = M.MODE_PLAYBACK
+
+    def check_transition(self, inp):
+        return M.MODE_STAND, "no library loaded"
+
+
+class HoldState(ModeState):
+    """State went stale briefly: the last PD set-points, at rest, until it is fresh again."""
+
+    mode = M.MODE_HOLD
+
+    def on_enter(self, inp, prev):
+        self.core.resume = prev
+
+    def run(self, inp, dt):
+        last = self.core.last_pd
+        cmd = self.core.pd(last.q_des)
+        cmd.tau_ff = last.tau_ff.copy()
+        return Control(cmd)
+
+
+class DampState(ModeState):
+    mode = M.MODE_DAMP
+
+    def run(self, inp, dt):
+        return Control(JointCommand.damping(self.core.cfg.safety.damp_kd))
+
+
+class EstopState(DampState):
+    """Damping, latched until a reset."""
+
+    mode = M.MODE_ESTOP
+
+
+STATES = (LimpState, StandState, WalkState, PlaybackState, HoldState, DampState, EstopState)
 
 
 class ExecutorCore:
+    """One tick: operator requests and the safety pre-check choose the mode, the mode's
+    state runs and may hand over to the next, the safety post-check makes the command safe.
+    A tick that raises sends damping instead (and the robot stands up again from there)."""
+
     def __init__(self, config: ExecutorConfig = ExecutorConfig(), terrain=None):
         self.cfg = config
         self.model = load_model()
         self.terrain = terrain
         self.kp = np.tile(config.kp, 4)
         self.kd = np.tile(config.kd, 4)
-        self.mode = LIMP
+        self.states = {cls.mode: cls(self) for cls in STATES}
+        self.mode = M.MODE_LIMP
         self.reason = "waiting for state"
         self.gait = CrawlGait(config.gait, terrain, self.model)
-        self._spline = None
-        self._spline_t0 = 0.0
-        self._holding = False            # stand: risen and holding the feet
-        self._last_pd = None             # last PD command, for hold
-        self._resume = None              # mode to go back to after a hold
-        self._gait_clock = 0.0           # advances only while the gait may move
+        self.velocity = np.zeros(3)      # this tick's teleop velocity, clipped
+        self.spline = None               # stand: the rise
+        self.spline_t0 = 0.0
+        self.holding = False             # stand: risen and holding the feet
+        self.last_pd = None              # last PD command, for hold
+        self.resume = None               # mode to go back to after a hold
+        self.gait_clock = 0.0            # advances only while the gait may move
         self._last_t = None
         self._estop_latched = False
         self._autostand_blocked = False
         self._stale_since = None         # when the state went stale (hold, then damp)
         self._integral = np.zeros(5)     # x, y, z, roll, pitch
         self.ticks = 0
+        self.tick_errors = 0
+        self.last_tick_error = ""
         # Load what the first walking tick needs now, not 100 ms into a 10 ms tick.
         from common.kinematics import pinocchio_model
         pinocchio_model()
 
-    # -------------------------------------------------------- helpers
+    @property
+    def state(self) -> ModeState:
+        return self.states[self.mode]
 
-    def _begin_stand(self, inp: TickInput):
-        self.mode = STAND
-        self._holding = False
-        self._spline = CubicSpline.with_speed(inp.q, standing_pose(), self.cfg.stand_speed)
-        self._spline_t0 = inp.t
-        self.reason = "rising to the standing pose"
+    # -------------------------------------------------------- helpers for the states
 
-    def _begin_hold_feet(self, inp: TickInput):
+    def change(self, mode: int, inp: TickInput, reason: str | None = None) -> None:
+        if mode != self.mode:
+            prev = self.mode
+            self.state.on_exit(inp)
+            self.mode = mode
+            self.state.on_enter(inp, prev)
+        if reason is not None:
+            self.reason = reason
+
+    def begin_hold_feet(self, inp: TickInput):
         """Standing done: hold the feet where they are now, body over them (walk-ready)."""
         feet = feet_world(inp.q, inp.body, self.model)
-        self.gait.start(feet, inp.body, self._gait_clock)
-        self._holding = True
+        self.gait.start(feet, inp.body, self.gait_clock)
+        self.holding = True
         self._integral[:] = 0.0
         self.reason = "standing"
 
-    def _pd(self, q_des, qd_des=None) -> JointCommand:
+    def pd(self, q_des, qd_des=None) -> JointCommand:
         c = JointCommand.zero()
         c.mode = joint_command_t.MODE_PD
         c.q_des = np.asarray(q_des, float).copy()
@@ -134,127 +286,125 @@ class ExecutorCore:
         pos = target.pos + self._integral[:3]
         return Pose(pos, quat_from_rpy(rt[0] + self._integral[3], rt[1] + self._integral[4], rt[2]))
 
-    def _gait_command(self, inp: TickInput, dt: float):
+    def gait_command(self, inp: TickInput, dt: float):
         self.gait.observe_feet(feet_world(inp.q, inp.body, self.model))
         self.gait.observe_body(inp.body)
-        out = self.gait.update(self._gait_clock)
+        out = self.gait.update(self.gait_clock)
         body_cmd = self._corrected_body(out.body, inp.body, dt)
         q = self.gait.joint_targets(out, body_cmd)
-        cmd = self._pd(q)
+        cmd = self.pd(q)
         if self.cfg.gravity_ff:
             cmd.tau_ff = gravity_torques(inp.q, inp.body, out.stance, self.model)
         return cmd, out
+
+    def _teleop_velocity(self, inp: TickInput) -> np.ndarray:
+        """The commanded velocity: zero without a fresh TELEOP, clipped to finite bounds."""
+        if inp.teleop is None or inp.teleop_age > self.cfg.teleop_timeout:
+            return np.zeros(3)
+        v = np.asarray(inp.teleop, float)
+        if not np.all(np.isfinite(v)):
+            return np.zeros(3)
+        lim = np.array([self.cfg.teleop_max_speed, self.cfg.teleop_max_speed, self.cfg.teleop_max_yaw_rate])
+        return np.clip(v, -lim, lim)
 
     # -------------------------------------------------------- the tick
 
     def tick(self, inp: TickInput) -> TickOutput:
         self.ticks += 1
+        try:
+            return self._step(inp)
+        except Exception as e:       # the safety net outlives any bad value in a controller
+            return self.fail(f"tick failed: {type(e).__name__}: {e}")
+
+    def _step(self, inp: TickInput) -> TickOutput:
         dt = 0.0 if self._last_t is None else max(0.0, inp.t - self._last_t)
         self._last_t = inp.t
-        cmd = JointCommand.zero()
-        stance = np.ones(4, bool)
-        body_target = feet_target = None
-
-        if inp.request == "reset" and not inp.estop:
-            # Clears a latched e-stop; the robot starts again from limp (and stands up again
-            # when autostand is on).
-            self._estop_latched = False
-            if self.mode == ESTOP:
-                self.mode, self.reason = LIMP, "e-stop reset"
-        if inp.request == "limp":
-            # Always honoured, even during an e-stop or stale state: the robot stays limp
-            # (no autostand) once it may move again. A stand request in those states is not
-            # kept: standing after an e-stop takes a new command.
-            self._autostand_blocked = True
-            self._last_pd = None
-        if inp.estop:
-            self._estop_latched = True
+        self._requests(inp)
         verdict = pre_check(self.cfg.safety, inp.joint_age, inp.pose_age, inp.pose_valid,
                             None if inp.body is None else inp.body.quat, self._estop_latched,
                             inp.estop_reason)
         if verdict.action == "estop":
             self._estop_latched = True
-            if self.mode != ESTOP:
-                self.reason = verdict.reason
-            self.mode = ESTOP
-            cmd = JointCommand.damping(self.cfg.safety.damp_kd)
-            return self._finish(cmd, stance, body_target, feet_target)
+            self.change(M.MODE_ESTOP, inp, None if self.mode == M.MODE_ESTOP else verdict.reason)
+        elif verdict.action == "stale":
+            self._stale(inp, verdict.reason)
+        else:
+            self._fresh(inp)
+        self.velocity = self._teleop_velocity(inp)
+        control = self.state.run(inp, dt)
+        nxt = self.state.check_transition(inp)
+        if nxt is not None:
+            self.change(nxt[0], inp, nxt[1])
+        return self._finish(control)
 
-        if verdict.action == "stale":
-            if self._stale_since is None:
-                self._stale_since = inp.t
-            action = stale_action(self.cfg.safety, inp.t - self._stale_since)
-            if inp.request == "limp":
-                self.mode = LIMP
-            if self.mode in (LIMP, DAMP):
-                pass                                   # nothing to hold
-            elif action == "hold" and self._last_pd is not None:
-                if self.mode != HOLD:
-                    self._resume = self.mode
-                self.mode = HOLD
-                cmd = self._pd(self._last_pd.q_des)          # the last set-points, at rest
-                cmd.tau_ff = self._last_pd.tau_ff.copy()
-            else:
-                self.mode = DAMP
-            if self.mode == DAMP:
-                cmd = JointCommand.damping(self.cfg.safety.damp_kd)
-            self.reason = verdict.reason if self.mode != LIMP else f"limp; {verdict.reason}"
-            return self._finish(cmd, stance, body_target, feet_target)
-
-        # State is fresh from here on.
-        if self._stale_since is not None:
-            self._spline_t0 += inp.t - self._stale_since   # a rise resumes where it stopped
-        self._stale_since = None
-        if self.mode == HOLD:
-            self.mode, self._resume = self._resume or STAND, None
-            self.reason = "state fresh again"
-        if self.mode == DAMP:
-            self._begin_stand(inp)                     # stand up again from wherever we are
+    def _requests(self, inp: TickInput) -> None:
+        if inp.request == "reset" and not inp.estop:
+            # Clears a latched e-stop; the robot starts again from limp (and stands up again
+            # when autostand is on).
+            self._estop_latched = False
+            if self.mode == M.MODE_ESTOP:
+                self.change(M.MODE_LIMP, inp, "e-stop reset")
         if inp.request == "limp":
-            self.mode, self.reason = LIMP, "limp requested"
-            return self._finish(cmd, stance, body_target, feet_target)
+            # Always honoured, even during an e-stop or stale state: the robot stays limp
+            # (no autostand) once it may move again. A stand request in those states is not
+            # kept: standing after an e-stop takes a new command.
+            self._autostand_blocked = True
+            self.last_pd = None
+        if inp.estop:
+            self._estop_latched = True
+
+    def _stale(self, inp: TickInput, reason: str) -> None:
+        """Stale state: hold the last set-points, damp once it has been stale too long."""
+        if self._stale_since is None:
+            self._stale_since = inp.t
+        action = stale_action(self.cfg.safety, inp.t - self._stale_since)
+        if inp.request == "limp":
+            self.change(M.MODE_LIMP, inp)
+        if self.mode in (M.MODE_LIMP, M.MODE_DAMP):
+            pass                                       # nothing to hold
+        elif action == "hold" and self.last_pd is not None:
+            self.change(M.MODE_HOLD, inp)
+        else:
+            self.change(M.MODE_DAMP, inp)
+        self.reason = reason if self.mode != M.MODE_LIMP else f"limp; {reason}"
+
+    def _fresh(self, inp: TickInput) -> None:
+        """State is fresh: recover from a hold or damp, then the operator's requests."""
+        if self._stale_since is not None:
+            self.spline_t0 += inp.t - self._stale_since   # a rise resumes where it stopped
+        self._stale_since = None
+        if self.mode == M.MODE_HOLD:
+            self.change(self.resume or M.MODE_STAND, inp, "state fresh again")
+            self.resume = None
+        if self.mode == M.MODE_DAMP:                       # stand up again from wherever we are
+            self.change(M.MODE_STAND, inp, "rising to the standing pose")
+        if inp.request == "limp":
+            self.change(M.MODE_LIMP, inp, "limp requested")
+            return
         if inp.request in ("stand", "walk"):
             self._autostand_blocked = False
-        if self.mode == LIMP and (self.cfg.autostand and not self._autostand_blocked
-                                  or inp.request in ("stand", "walk")):
-            self._begin_stand(inp)
+        if self.mode == M.MODE_LIMP and (self.cfg.autostand and not self._autostand_blocked
+                                         or inp.request in ("stand", "walk")):
+            self.change(M.MODE_STAND, inp, "rising to the standing pose")
 
-        v = np.zeros(3)
-        if inp.teleop is not None and inp.teleop_age <= self.cfg.teleop_timeout:
-            v = np.asarray(inp.teleop, float)
+    def _finish(self, control: Control) -> TickOutput:
+        cmd, note = post_check(self.cfg.safety, control.command)
+        if cmd.mode == joint_command_t.MODE_PD and self.mode != M.MODE_HOLD:
+            self.last_pd = cmd
+        return TickOutput(cmd, self.mode, self.reason, self.gait.steps_done, control.stance,
+                          control.body_target, control.feet_target, note)
 
-        if self.mode == STAND:
-            self._gait_clock += dt
-            if not self._holding:
-                q, qd = self._spline(inp.t - self._spline_t0)
-                cmd = self._pd(q, qd)
-                if self._spline.done(inp.t - self._spline_t0):
-                    self._begin_hold_feet(inp)
-            else:
-                self.gait.set_velocity(0.0, 0.0, 0.0)
-                cmd, out = self._gait_command(inp, dt)
-                body_target, feet_target = out.body, out.feet
-                if np.any(np.abs(v) > 1e-4) or self.gait.queue:
-                    self.mode, self.reason = WALK, "walking"
-        elif self.mode == WALK:
-            self._gait_clock += dt
-            self.gait.set_velocity(*v)
-            cmd, out = self._gait_command(inp, dt)
-            stance, body_target, feet_target = out.stance, out.body, out.feet
-            if self.gait.idle and not self.gait.wants_to_move():
-                self.mode, self.reason = STAND, "standing"
-        elif self.mode == PLAYBACK:
-            # Library playback (nearest-step policy, integral controller) plugs in here.
-            self.mode, self.reason = STAND, "no library loaded"
-
-        return self._finish(cmd, stance, body_target, feet_target)
-
-    def _finish(self, cmd, stance, body_target, feet_target) -> TickOutput:
-        cmd, note = post_check(self.cfg.safety, cmd)
-        if cmd.mode == joint_command_t.MODE_PD and self.mode != HOLD:
-            self._last_pd = cmd
-        return TickOutput(cmd, self.mode, self.reason, self.gait.steps_done, stance, body_target,
-                          feet_target, note)
+    def fail(self, reason: str) -> TickOutput:
+        """A tick that could not run (it raised, or its input could not be built): damp, with
+        the reason, and forget what was being held; fresh state then stands the robot up
+        again from where it is."""
+        self.tick_errors += 1
+        self.last_tick_error = reason
+        self.mode, self.reason = M.MODE_DAMP, reason
+        self.last_pd, self.resume, self.holding = None, None, False
+        self._integral[:] = 0.0
+        return TickOutput(JointCommand.damping(self.cfg.safety.damp_kd), self.mode, self.reason,
+                          self.gait.steps_done, np.ones(4, bool), error=reason)
 
 
 def warm_up(config: ExecutorConfig, terrain=None, ticks: int = 60) -> "ExecutorCore":

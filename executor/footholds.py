@@ -21,8 +21,8 @@ class FootholdWeights:
     edge: float = 3.0           # cost per metre of the largest drop within 2.5 cm
     distance: float = 0.6       # cost per metre away from the nominal point
     shin: float = 10.0          # cost per metre the terrain rises into the lower leg
-    height: float = 0.0         # cost per metre above or below the other feet (ref_z). 1.0
-                                # was tried against out-of-reach holes: it fell sooner on B
+    height: float = 0.0         # cost per metre above or below the other feet (ref_z); off:
+                                # against out-of-reach holes it made the crawl fall sooner
 
 
 def _ring(r, n):

@@ -49,8 +49,7 @@ class GaitConfig:
     settle_time: float = 0.10
     # The swing starts this fraction of the shift before the shift ends: a minimum-jerk shift
     # is 90 % done at 0.75 of its time, and its deceleration moves the ZMP further into the
-    # triangle it is entering. Over the matrix with the stack's latency: 0 4 falls of 18 at
-    # 2.7 cm/s, 0.2 3 at 3.1, 0.25 1 at 3.2, 0.3 2 at 3.3, 0.4 7 at 3.3.
+    # triangle it is entering (the matrix for other values: docs/results.md).
     lift_overlap: float = 0.25
     max_stride: float = 0.11          # longest step a leg takes, m
     max_turn: float = 0.25            # largest yaw change per cycle, rad
@@ -69,11 +68,9 @@ class GaitConfig:
     com_offset: tuple = (0.0, 0.0)    # centre of mass from the body origin (x, y), body frame
     # Nominal feet at (+-stance_x, +-stance_y, -body_height) in the body frame. The knee
     # (1.02 N m peak) is the weak joint: feet a little inboard of the hips keep the shin
-    # steep; 8 cm rather than 6 cm fore and aft gives support triangles long enough for a
-    # 3 cm margin on both sides of the diagonal the body crosses twice a cycle (over the
-    # rough-course matrix of docs/executor.md, with the ZMP bound on the shifts: 3 falls in
-    # 18 runs, against 17 with 6 cm, 0.13 m strides and 0.2 m/s shifts). A little lower than
-    # standing (0.135) for reach.
+    # steep; 8 cm fore and aft gives support triangles long enough for a 3 cm margin on both
+    # sides of the diagonal the body crosses twice a cycle. A little lower than standing
+    # (0.135) for reach.
     body_height: float = 0.125
     stance_x: float = 0.08
     stance_y: float = 0.085

@@ -6,12 +6,15 @@ import pytest
 from common.frames import Pose, quat_from_rpy
 from common.kinematics import feet_world
 from common.model import load_model, standing_pose
-from lcmtypes import joint_command_t
-from executor.core import DAMP, ESTOP, HOLD, LIMP, STAND, WALK, ExecutorConfig, ExecutorCore, TickInput
+from lcmtypes import executor_status_t, joint_command_t
+from executor.core import ExecutorConfig, ExecutorCore, TickInput
 from executor.safety import JointCommand, SafetyConfig, post_check
 
 DT = 0.01
 MODEL = load_model()
+M = executor_status_t
+LIMP, STAND, WALK, DAMP, ESTOP, HOLD = (M.MODE_LIMP, M.MODE_STAND, M.MODE_WALK, M.MODE_DAMP,
+                                        M.MODE_ESTOP, M.MODE_HOLD)
 
 
 class PerfectRobot:
@@ -225,7 +228,7 @@ def test_warm_up_runs_the_standing_and_step_planning_paths():
     # The process warms these paths before its first real tick; a warm-up that stopped
     # short of planning a step would leave the first step's first calls in a 10 ms tick.
     from common.terrain import load_terrain
-    from executor.core import WALK, ExecutorConfig, warm_up
+    from executor.core import warm_up
     for autostand in (True, False):                     # --no-autostand warms up too
         core = warm_up(ExecutorConfig(autostand=autostand), load_terrain("flat,rocks1"))
         assert core.mode == WALK and core.gait._step is not None

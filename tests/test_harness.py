@@ -1,9 +1,9 @@
-"""The in-process harness's latency model (executor/harness.py Latency): the command reaches
+"""The in-process harness's latency model (tools/harness.py Latency): the command reaches
 the simulated bus after the configured delay and the pose the executor sees is older."""
 
 import numpy as np
 
-from executor.harness import Harness, Latency
+from tools.harness import Harness, Latency
 
 
 def _timings(latency, ticks=30):

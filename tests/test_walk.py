@@ -1,10 +1,10 @@
-"""Walking in-process (executor/harness.py): the executor core on the simulator core, through
+"""Walking in-process (tools/harness.py): the executor core on the simulator core, through
 the driver's CAN frames and the mocap estimator, in simulated time, so the figures repeat
 from run to run whatever the machine's load."""
 
 import pytest
 
-from executor.harness import Harness
+from tools.harness import Harness
 
 pytestmark = pytest.mark.slow
 SCRIPT = [(0.0, 0.0, 0.0, 0.0), (3.0, 0.06, 0.0, 0.0)]

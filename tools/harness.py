@@ -6,6 +6,13 @@ out as packed MIT-mode CAN frames and every joint state comes back from the actu
 reply frames), the mocap bridge's estimator (fed the simulator's NED mocap samples through
 the mocap calibration) and the executor core. Time is simulated time throughout, so a run
 is repeatable and its figures (distance, speed, falls) do not depend on machine load.
+
+The executor's input goes through the process's own path: the driver core's JOINT_STATE
+messages (`Driver.take_state`), the estimator's BODY_POSE (`BodyEstimate.to_lcm`) and
+TELEOP, ESTOP and EXECUTOR_COMMAND messages are handed to executor.inputs.Inputs, which
+validates them and builds the TickInput, as in `python -m executor`; the core is warmed up
+the same way too. It lives with the tools because it imports the simulator, the driver and
+the mocap bridge, which the executor never does.
 """
 
 from __future__ import annotations
@@ -14,11 +21,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.frames import Pose, quat_to_rpy
-
-from .core import ESTOP, ExecutorConfig, ExecutorCore, TickInput
+from common.frames import quat_to_rpy
+from executor.core import ExecutorConfig, ExecutorCore, warm_up
+from executor.inputs import Inputs
+from lcmtypes import estop_t, executor_command_t, executor_status_t, teleop_t
 
 TICK = 0.01            # executor period, s
+
+
+def _utime(t: float) -> int:
+    return int(round(t * 1e6))
 
 
 @dataclass(frozen=True)
@@ -45,7 +57,7 @@ class Latency:
             raise ValueError(f"Latency.command_s {self.command_s} s: expected 0 to one tick ({TICK} s)")
 
 
-# Measured in the real-time stack on this 2-core machine (docs/executor.md): compute p50
+# Measured in the real-time stack on a 2-core machine (docs/results.md): compute p50
 # about 1 ms and p99 3-4.5 ms, LCM and the driver well under 1 ms; mocap at 100 Hz.
 STACK_LATENCY = Latency(pose_s=0.005, command_s=0.002)
 
@@ -97,7 +109,11 @@ class Harness:
         self.driver = Driver(self.sim.actuators.table, DriverConfig())   # the same actuators.toml
         mc = load_mocap_config()                 # config/mocap_sim.toml: the sim's mocap frame
         self.estimator = Estimator(mc.calibration, mc.body_offset, mc.estimator)
-        self.core = ExecutorCore(executor or ExecutorConfig(), terrain=self.terrain)
+        config = executor or ExecutorConfig()
+        warm_up(config, self.terrain)
+        self.core = ExecutorCore(config, terrain=self.terrain)
+        self.inputs = Inputs()
+        self.last_input = None          # the TickInput of the latest tick
         self._pose = None
         self._seq = 0
         self._start_driver()
@@ -110,38 +126,50 @@ class Harness:
             self.driver.on_sent()
             if reply is not None:
                 self.driver.on_frame(f.bus, 0, reply, now)
+        # A reply round that closed gives the JOINT_STATE the driver process would publish.
+        msg = self.driver.take_state(now, _utime(now))
+        if msg is not None:
+            self.inputs.receive("JOINT_STATE", msg, now)
 
     def _start_driver(self):
         now = self.sim.time
         self._send(self.driver.enter_frames(now), now)
         self.driver.started = True
 
-    def _mocap(self):
+    def _mocap(self, now):
         from mocap_bridge.sources import SourceFrame
         for pkt in self.sim.pop_mocap():
             est = self.estimator.update(SourceFrame(pkt.time_usec, pkt.pos, pkt.q, frame="ned"))
             if est.accepted or self._pose is None:
                 self._pose = est
+                self.inputs.receive("BODY_POSE", est.to_lcm(_utime(now)), now)
 
     def _command_msg(self, cmd, now):
         self._seq += 1
-        return cmd.to_lcm(int(round(now * 1e6)), self._seq - 1)
+        return cmd.to_lcm(_utime(now), self._seq - 1)
 
     # -- running -------------------------------------------------------------------
 
-    def tick(self, teleop=(0.0, 0.0, 0.0), estop=False, request=None, pose_fresh=True):
-        """One executor period: decide, send over 'CAN', step the physics for 10 ms."""
+    def tick(self, teleop=(0.0, 0.0, 0.0), estop: tuple[bool, str] | None = None,
+             request: str | None = None):
+        """One executor period: decide, send over 'CAN', step the physics for 10 ms.
+        teleop: (vx, vy, yaw_rate), sent as this tick's TELEOP; estop: (stop, reason), an
+        ESTOP message; request: an EXECUTOR_COMMAND."""
         now = self.sim.time
-        self._mocap()
+        self._mocap(now)
         d = self.driver
-        faults = d.faults(now)
-        joints_ok = not np.any(faults & 1)
-        est = self._pose
-        body = None if est is None else Pose(est.pos, est.quat)
-        inp = TickInput(t=now, q=d.q.copy(), qd=d.qd.copy(), joint_age=0.0 if joints_ok else np.inf,
-                        body=body, pose_valid=bool(est is not None and est.valid),
-                        pose_age=0.0 if pose_fresh and est is not None else np.inf,
-                        teleop=teleop, teleop_age=0.0, estop=estop, request=request)
+        tp = teleop_t()
+        tp.utime, (tp.vx, tp.vy, tp.yaw_rate) = _utime(now), teleop
+        self.inputs.receive("TELEOP", tp, now)
+        if estop is not None:
+            m = estop_t()
+            m.utime, m.stop, m.reason = _utime(now), bool(estop[0]), estop[1]
+            self.inputs.receive("ESTOP", m, now)
+        if request is not None:
+            m = executor_command_t()
+            m.utime, m.command = _utime(now), request
+            self.inputs.receive("EXECUTOR_COMMAND", m, now)
+        inp = self.last_input = self.inputs.tick_input(now)
         out = self.core.tick(inp)
         n = int(round(TICK / self.sim.dt))
         if self.latency is None:
@@ -185,13 +213,13 @@ class Harness:
             s = w.state()
             roll, pitch, _ = quat_to_rpy(s.quat)
             h = s.pos[2] - float(self.terrain.height(s.pos[0], s.pos[1]))
-            if out.mode == 2:                                  # walking
+            if out.mode == executor_status_t.MODE_WALK:
                 walk_time += TICK
                 max_tilt = max(max_tilt, abs(roll), abs(pitch))
                 min_h = min(min_h, h)
             body_trace.append((t, *s.pos))
             foot_trace.append(s.foot_pos.copy())
-            if out.mode == ESTOP or abs(roll) > 0.5 or abs(pitch) > 0.5 or h < 0.06:
+            if out.mode == executor_status_t.MODE_ESTOP or abs(roll) > 0.5 or abs(pitch) > 0.5 or h < 0.06:
                 fell = True
                 reason = (f"roll {roll:.2f}, pitch {pitch:.2f} rad, body {h:.3f} m over the terrain "
                           f"at x = {s.pos[0]:.2f} m (executor: {out.reason})")

@@ -1,0 +1,336 @@
+"""The one TickInput builder (executor/inputs.py) and the un-killable tick.
+
+The process shell and the in-process harness hand the core the same input for the same
+messages; bad messages are refused, counted and never acted on; a tick that raises damps
+with the reason and the robot stands up again afterwards (issue 17: one TELEOP with an
+infinite vx made the executor raise out of CrawlGait and exit).
+"""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from executor.core import ExecutorCore, TickInput
+from executor.inputs import Inputs, build_tick_input, Received
+from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_t, joint_command_t,
+                      joint_state_t, teleop_t)
+from test_executor_core import DT, PerfectRobot, run
+
+M = executor_status_t
+
+
+def teleop(vx, vy=0.0, yaw_rate=0.0):
+    m = teleop_t()
+    m.utime, m.vx, m.vy, m.yaw_rate = 1, vx, vy, yaw_rate
+    return m
+
+
+def state_messages(robot, utime=1):
+    js = joint_state_t()
+    js.utime, js.q, js.qd = utime, robot.q.tolist(), [0.0] * 12
+    bp = body_pose_t()
+    bp.utime, bp.frame_utime = utime, utime
+    bp.pos, bp.quat, bp.valid = robot.body.pos.tolist(), robot.body.quat.tolist(), True
+    return js, bp
+
+
+def feed(inputs, robot, t, tp=None):
+    js, bp = state_messages(robot)
+    inputs.receive("JOINT_STATE", js, t)
+    inputs.receive("BODY_POSE", bp, t)
+    if tp is not None:
+        inputs.receive("TELEOP", tp, t)
+
+
+def assert_same_input(a: TickInput, b: TickInput):
+    for name in TickInput.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if name == "body":
+            assert (x is None) == (y is None)
+            if x is not None:
+                np.testing.assert_array_equal(x.pos, y.pos)
+                np.testing.assert_array_equal(x.quat, y.quat)
+        elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        else:
+            assert x == y, (name, x, y)
+
+
+# ------------------------------------------------------------------ the reported bug
+
+def test_infinite_teleop_vx_while_standing_does_not_kill_the_tick():
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    assert out.mode == M.MODE_STAND and core.reason == "standing"
+    # Straight into the core (no validation in front): a non-finite velocity is no command.
+    for k in range(100):
+        out = core.tick(robot.input(t + k * DT, teleop=(math.inf, 0.0, 0.0), teleop_age=0.0))
+        robot.apply(out)
+        assert not out.error, out.error
+        assert all(np.all(np.isfinite(a)) for a in (out.command.q_des, out.command.tau_ff))
+    assert out.mode == M.MODE_STAND
+    t += 100 * DT
+    for v in ((math.nan, 0.0, 0.0), (0.0, -math.inf, 0.0)):
+        out = core.tick(robot.input(t, teleop=v, teleop_age=0.0))
+        t += DT
+        assert not out.error and out.mode == M.MODE_STAND
+    # Huge finite velocities are clipped to finite bounds before the gait: it walks on them.
+    for k in range(300):
+        out = core.tick(robot.input(t, teleop=(1e308, -1e308, 1e308), teleop_age=0.0))
+        robot.apply(out)
+        t += DT
+        assert not out.error and np.all(np.isfinite(out.command.q_des))
+    assert out.mode == M.MODE_WALK and out.step >= 1
+    np.testing.assert_array_equal(core.velocity, [core.cfg.teleop_max_speed, -core.cfg.teleop_max_speed,
+                                                  core.cfg.teleop_max_yaw_rate])
+
+
+def test_infinite_teleop_through_the_inputs_is_refused_and_counted():
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    inputs = Inputs()
+    t = 0.0
+    for _ in range(300):
+        feed(inputs, robot, t)
+        robot.apply(core.tick(inputs.tick_input(t)))
+        t += DT
+    assert core.reason == "standing"
+    feed(inputs, robot, t, teleop(0.05))
+    assert inputs.receive("TELEOP", teleop(math.inf), t) == "TELEOP.vx = inf is not finite"
+    inp = inputs.tick_input(t)
+    assert inp.teleop == (0.05, 0.0, 0.0)                # the last good one, not the bad one
+    assert inputs.bad["TELEOP"] == 1 and inputs.bad_total == 1
+    assert inputs.last_bad == "TELEOP.vx = inf is not finite"
+    out = core.tick(inp)
+    assert not out.error
+
+
+# ------------------------------------------------------------------ bad state goes stale
+
+def test_bad_joint_state_is_never_acted_on_so_state_goes_stale():
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    inputs = Inputs()
+    t = 0.0
+    for _ in range(300):
+        feed(inputs, robot, t)
+        robot.apply(core.tick(inputs.tick_input(t)))
+        t += DT
+    good_q = robot.q.copy()
+    js, bp = state_messages(robot)
+    js.q = [math.nan] + js.q[1:]
+    modes = []
+    for _ in range(40):
+        assert "JOINT_STATE.q[0] = nan" in inputs.receive("JOINT_STATE", js, t)
+        inputs.receive("BODY_POSE", bp, t)
+        inp = inputs.tick_input(t)
+        np.testing.assert_array_equal(inp.q, good_q)      # the old message, ageing
+        modes.append(core.tick(inp).mode)
+        t += DT
+    assert modes[0] == M.MODE_STAND and M.MODE_HOLD in modes and modes[-1] == M.MODE_DAMP
+    assert inputs.bad["JOINT_STATE"] == 40
+
+
+def test_bad_body_pose_and_command_are_refused():
+    inputs = Inputs()
+    bp = body_pose_t()
+    bp.valid, bp.quat = True, [0.0, 0.0, 0.0, 0.0]
+    assert "not a unit quaternion" in inputs.receive("BODY_POSE", bp, 0.0)
+    c = executor_command_t()
+    c.command = "fly"
+    assert "EXECUTOR_COMMAND.command = 'fly'" in inputs.receive("EXECUTOR_COMMAND", c, 0.0)
+    inp = inputs.tick_input(0.0)
+    assert inp.body is None and inp.request is None
+    assert inputs.bad == {"BODY_POSE": 1, "EXECUTOR_COMMAND": 1}
+
+
+def test_estop_stop_is_honoured_even_when_refused_and_a_bad_release_is_not():
+    inputs = Inputs()
+    e = estop_t()
+    e.stop, e.reason = True, "bad\x07reason"
+    assert inputs.receive("ESTOP", e, 0.0) is not None
+    inp = inputs.tick_input(0.0)
+    assert inp.estop and "refused" in inp.estop_reason
+    e.stop, e.utime = False, -1                          # a release with a bad stamp
+    assert inputs.receive("ESTOP", e, 0.0) is not None
+    inp = inputs.tick_input(0.01)
+    assert inp.estop and inp.request is None
+    e.utime, e.reason = 5, ""
+    assert inputs.receive("ESTOP", e, 0.02) is None
+    inp = inputs.tick_input(0.02)
+    assert not inp.estop and inp.request == "reset"
+
+
+def test_faulted_joint_state_counts_as_stale():
+    js = joint_state_t()
+    js.fault = [0] * 11 + [joint_state_t.FAULT_DISABLED]
+    inp = build_tick_input(1.0, joint_state=Received(js, 1.0))
+    assert inp.joint_age == np.inf
+    js.fault = [joint_state_t.FAULT_OUT_OF_RANGE] + [0] * 11
+    assert build_tick_input(1.2, joint_state=Received(js, 1.0)).joint_age == pytest.approx(0.2)
+
+
+# ------------------------------------------------------------------ the un-killable tick
+
+def test_a_tick_that_raises_damps_with_the_reason_and_recovers():
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 2.0, teleop=(0.05, 0.0, 0.0), teleop_age=0.0)
+    assert out.mode == M.MODE_WALK
+    update = core.gait.update
+
+    def broken(*a, **kw):
+        raise ValueError("quaternion array([nan, nan, nan, nan]) cannot be normalised")
+    core.gait.update = broken
+    out = core.tick(robot.input(t, teleop=(0.05, 0.0, 0.0), teleop_age=0.0))
+    assert out.mode == M.MODE_DAMP and out.command.mode == joint_command_t.MODE_DAMP
+    assert "ValueError" in out.reason and "cannot be normalised" in out.reason and out.error == out.reason
+    assert core.tick_errors == 1 and "cannot be normalised" in core.last_tick_error
+    core.gait.update = update
+    out = core.tick(robot.input(t + DT))
+    assert out.mode == M.MODE_STAND and out.reason == "rising to the standing pose"
+    out, t = run(core, robot, t + 2 * DT, 3.0)
+    assert out.mode == M.MODE_STAND and core.reason == "standing"
+
+
+# ------------------------------------------------------------------ shell == harness
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_the_shell_and_the_harness_build_the_same_input(lcm_url):
+    """The harness's messages (driver JOINT_STATE, estimator BODY_POSE, TELEOP, an
+    EXECUTOR_COMMAND and an ESTOP), published over LCM to the process shell at the same
+    times, give the shell the TickInput the harness handed its core."""
+    import lcm
+    from executor.__main__ import Shell, parse_args
+    from tools.harness import Harness
+
+    h = Harness("flat")
+    sent = []
+    receive = h.inputs.receive
+
+    def spy(channel, msg, t):
+        sent.append((channel, msg, t))
+        return receive(channel, msg, t)
+    h.inputs.receive = spy
+    tick_input = h.inputs.tick_input
+    upto = []
+
+    def spy_input(t):
+        upto.append(len(sent))          # what had arrived when the harness built its input
+        return tick_input(t)
+    h.inputs.tick_input = spy_input
+    for k in range(40):
+        h.tick((0.0, 0.0, 0.0) if k < 20 else (0.05, 0.0, 0.1),
+               estop=(True, "test stop") if k == 37 else None, request="stand" if k == 39 else None)
+    assert {c for c, _, _ in sent} == {"JOINT_STATE", "BODY_POSE", "TELEOP", "ESTOP", "EXECUTOR_COMMAND"}
+    want = h.last_input
+    sent = sent[:upto[-1]]
+
+    clock = FakeClock()
+    shell = Shell(parse_args([]), clock=clock)
+    pub = lcm.LCM(lcm_url)
+    try:
+        for n, (channel, msg, t) in enumerate(sent, 1):
+            clock.t = t
+            pub.publish(channel, msg.encode())
+            deadline = time.monotonic() + 2.0
+            while sum(shell.inputs.received.values()) < n and time.monotonic() < deadline:
+                shell.bus.handle(0.1)
+            assert sum(shell.inputs.received.values()) == n, "a message did not arrive"
+        # The harness's last tick took one command from its queue: the shell has it queued
+        # too, and its earlier ones were taken by earlier ticks there.
+        got = shell._input(want.t)
+        assert_same_input(got, want)
+        assert got.teleop == (0.05, 0.0, 0.1) and got.estop and got.estop_reason == "test stop"
+        assert got.request == "stand" and np.isfinite(got.joint_age) and got.pose_valid
+    finally:
+        shell.bus.close()
+
+
+def test_the_shell_step_damps_when_its_input_cannot_be_built(lcm_url):
+    from executor.__main__ import Shell, parse_args
+    shell = Shell(parse_args([]))
+    try:
+        def broken(t):
+            raise ValueError("bad value")
+        shell.inputs.tick_input = broken
+        inp, out = shell.step(1.0)
+        assert inp is None and out.mode == M.MODE_DAMP and out.command.mode == joint_command_t.MODE_DAMP
+        assert out.error == "tick input failed: ValueError: bad value" and shell.core.tick_errors == 1
+        shell._publish_status(out, inp)                    # the status goes out without an input
+    finally:
+        shell.bus.close()
+
+
+# ------------------------------------------------------------------ the process
+
+def test_the_executor_process_survives_bad_teleop_while_standing(lcm_url):
+    """`python -m executor` on a private LCM port, fed a standing robot's JOINT_STATE and
+    BODY_POSE at 100 Hz: TELEOP vx = inf is refused and counted in EXECUTOR_STATUS, and the
+    process stands on."""
+    import os
+    import subprocess
+    import sys
+    import threading
+
+    from common.bus import Bus
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, LCM_DEFAULT_URL=lcm_url, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "executor", "--duration", "30"], cwd=repo, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    bus = Bus(lcm_url)
+    status = []
+    bus.subscribe("EXECUTOR_STATUS", executor_status_t, lambda m, ch: status.append(m))
+    bus.start()
+    stop = threading.Event()
+    js, bp = state_messages(PerfectRobot())
+
+    def publish_state():
+        while not stop.is_set():
+            bus.publish("JOINT_STATE", js)
+            bus.publish("BODY_POSE", bp)
+            time.sleep(0.01)
+    pub = threading.Thread(target=publish_state, daemon=True)
+    pub.start()
+
+    def wait_for(cond, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if status and cond(status[-1]):
+                return status[-1]
+            time.sleep(0.05)
+        return None
+    try:
+        st = wait_for(lambda m: m.reason == "standing", 20.0)
+        assert st is not None, (status[-1].reason if status else "no EXECUTOR_STATUS", proc.poll())
+        for _ in range(5):
+            bus.publish("TELEOP", teleop(math.inf))
+            time.sleep(0.02)
+        st = wait_for(lambda m: m.bad_teleop >= 5, 3.0)
+        assert st is not None and st.last_bad_message == "TELEOP.vx = inf is not finite"
+        assert st.bad_messages == st.bad_teleop and st.tick_errors == 0
+        time.sleep(0.3)
+        assert proc.poll() is None
+        assert status[-1].mode == M.MODE_STAND and status[-1].joints_fresh and status[-1].pose_fresh
+    finally:
+        stop.set()
+        pub.join(1.0)
+        bus.close()
+        if proc.poll() is None:
+            proc.terminate()
+        out = proc.communicate(timeout=10)[0]
+    assert "TELEOP refused: TELEOP.vx = inf is not finite" in out
+    assert out.count("TELEOP refused") == 1                 # logged once, rate-limited
