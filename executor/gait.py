@@ -12,7 +12,8 @@ lateral body shifts per cycle):
 
 Body height and pitch follow the terrain under the feet. Footholds come either from a queue
 (a footstep plan) or, under teleoperation, from the nominal step for the commanded velocity,
-moved to the best nearby cell of the terrain map (executor/footholds.py).
+moved to the best nearby cell of the terrain map (common/footholds.py, which the footstep
+planner scores with too).
 
 Pure: `update(t)` takes a time in seconds and returns the feet and body the legs should
 realise; the executor turns that into joint angles with the closed-form IK.
@@ -30,7 +31,7 @@ from common.errors import KinematicsError
 from common.kinematics import leg_fk, leg_ik
 from common.model import load_model, standing_pose
 
-from .footholds import FootholdWeights, select_foothold, terrain_height
+from common.footholds import FootholdWeights, select_foothold, terrain_height
 from .spline import min_jerk
 from .statics import gravity_torques
 

@@ -3,6 +3,8 @@
 Scores every cell within a radius of the nominal foothold by slope, roughness, nearness to
 an edge, distance from the nominal point and a check that the lower leg clears the
 terrain, and returns the cheapest. All of it is vectorised queries of the HeightMap.
+The crawl (executor) chooses its footholds with it and the footstep planner (planner) scores
+its candidate footholds with it, so both judge the ground alike.
 """
 
 from __future__ import annotations

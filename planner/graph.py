@@ -1,0 +1,171 @@
+"""The topological graph of section V (Algorithm 1): transferred steps joined by footstep plans.
+
+Nodes are the start stance, the goal and every transferred step. For every node p, succ(p)
+are the n steps p' whose start feet are nearest to p's final feet by the sum of Euclidean
+foot distances (the goal is a candidate too, by four times its centre's distance beyond the
+tolerance, the same scale). Each edge p -> p' is filled by the footstep planner when the
+graph is built; its cost is roughly the number of additional steps, planned steps costing
+more than recorded ones (they are the risky ones). An edge the planner cannot fill is left
+out.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.frames import stance_frame
+
+from .footsteps import FootstepPlan, FootstepPlanError, FootstepPlanner
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    successors: int = 6                 # n of succ(p)
+    planned_step_cost: float = 3.0      # a planned step against a recorded one (cost 1)
+    recorded_step_cost: float = 1.0
+    joined: float = 0.02                # every foot this close: no planned step needed, m
+    progress: float = 0.01              # a step "ends nearer the goal" by at least this, m
+    max_gap: float = 2.0                # sum of foot distances beyond which no edge is tried, m
+    goal_gap: float = 0.8               # the goal is tried from every node this near it (same metric)
+    edge_expansions: int = 400          # footstep-planner budget per edge
+    edge_time: float = 0.25             # s per edge
+
+
+@dataclass
+class Edge:
+    to: int
+    plan: FootstepPlan | None           # None: the stances already join
+    cost: float
+
+    @property
+    def planned_steps(self) -> int:
+        return 0 if self.plan is None else len(self.plan.steps)
+
+
+@dataclass
+class TopologicalGraph:
+    start_feet: np.ndarray              # (4, 3)
+    goal: np.ndarray                    # (2,) x, y
+    tolerance: float
+    step_start: np.ndarray              # (N, 4, 3) start feet of the transferred steps
+    step_final: np.ndarray              # (N, 4, 3) final feet
+    edges: dict = field(default_factory=dict)      # node -> [Edge]
+    plans_tried: int = 0
+    plans_failed: int = 0
+    elapsed: float = 0.0
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.step_start)
+
+    @property
+    def START(self) -> int:
+        return self.n_steps
+
+    @property
+    def GOAL(self) -> int:
+        return self.n_steps + 1
+
+    def final_feet(self, node: int) -> np.ndarray:
+        return self.start_feet if node == self.START else self.step_final[node]
+
+    def n_edges(self) -> int:
+        return sum(len(v) for v in self.edges.values())
+
+
+def foot_distance(a, b) -> np.ndarray:
+    """Sum over the four feet of the Euclidean distances: a (..., 4, 3) against b (..., 4, 3)."""
+    return np.linalg.norm(np.asarray(a, float) - np.asarray(b, float), axis=-1).sum(axis=-1)
+
+
+def goal_distance(feet, goal, tolerance) -> np.ndarray:
+    """The goal's place in the foot metric: four times the stance centre's distance beyond
+    the tolerance (each foot must move at least that far)."""
+    c = np.asarray(feet, float)[..., :2].mean(axis=-2)
+    return 4.0 * np.maximum(np.linalg.norm(c - np.asarray(goal, float), axis=-1) - tolerance, 0.0)
+
+
+def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
+                planner: FootstepPlanner, config: GraphConfig = GraphConfig(),
+                progress=None) -> TopologicalGraph:
+    """The graph over transferred steps (start and final feet (N, 4, 3) each), with the
+    footstep planner's plans on its edges. progress(done, total) is called per node."""
+    t0 = time.perf_counter()
+    c = config
+    S = np.asarray(step_start, float).reshape(-1, 4, 3)
+    F = np.asarray(step_final, float).reshape(-1, 4, 3)
+    g = TopologicalGraph(np.asarray(start_feet, float).reshape(4, 3), np.asarray(goal, float).reshape(2),
+                         float(tolerance), S, F)
+    n = len(S)
+    sources = list(range(n)) + [g.START]
+    goal_dist_final = goal_distance(F, g.goal, 0.0) if n else np.zeros(0)
+    # The goal is tried from the steps near it and from the n nearest to it, however far.
+    dgs = goal_distance(np.concatenate([F, g.start_feet[None]]), g.goal, g.tolerance)
+    nearest_goal = {sources[i] for i in np.argsort(dgs)[:c.successors]}
+    fplan = planner.cfg
+    edge_cfg = type(fplan)(**{**fplan.__dict__, "max_expansions": c.edge_expansions,
+                              "time_budget": c.edge_time})
+    edge_planner = FootstepPlanner(planner.terrain, edge_cfg, planner.model)
+    for k, p in enumerate(sources):
+        final = g.final_feet(p)
+        d = foot_distance(final[None], S) if n else np.zeros(0)
+        if p < n:
+            d[p] = np.inf                                # a step does not follow itself
+        dg = float(goal_distance(final, g.goal, g.tolerance))
+        near = [i for i in np.argsort(d)[:c.successors] if np.isfinite(d[i])]
+        # Beyond the paper: also the nearest steps that end nearer the goal, so that a gap
+        # wider than the spacing of the steps around it is still bridged forwards.
+        progressing = goal_dist_final < float(goal_distance(final, g.goal, 0.0)) - c.progress
+        ahead = np.flatnonzero(progressing & np.isfinite(d))
+        ahead = ahead[np.argsort(d[ahead])[:c.successors]]
+        cand = sorted({(float(d[i]), int(i)) for i in list(near) + list(ahead)})
+        edges = []
+        # Two passes: the stances that join directly (each foot at most one stride from the
+        # target's: one planned step per foot, no search); the footstep planner's search
+        # only for the goal and, when no direct edge leads nearer the goal, the gap beyond.
+        for dist, q in cand:
+            if dist <= c.max_gap:
+                edge = _fill(g, p, q, final, edge_planner, c, search=False)
+                if edge is not None:
+                    edges.append(edge)
+        joined = {e.to for e in edges}
+        if not any(progressing[e.to] for e in edges):
+            for dist, q in cand:
+                if q not in joined and dist <= c.max_gap and progressing[q]:
+                    edge = _fill(g, p, q, final, edge_planner, c, search=True)
+                    if edge is not None:
+                        edges.append(edge)
+        if dg <= c.goal_gap or p in nearest_goal:
+            edge = _fill(g, p, g.GOAL, final, edge_planner, c, search=True)
+            if edge is not None:
+                edges.append(edge)
+        g.edges[p] = edges
+        if progress is not None:
+            progress(k + 1, len(sources))
+    g.elapsed = time.perf_counter() - t0
+    return g
+
+
+def _fill(g, p, q, final, planner, c, search: bool) -> Edge | None:
+    """The edge p -> q with its footstep plan, or None when the planner cannot fill it."""
+    arrive = 0.0 if q == g.GOAL else c.recorded_step_cost
+    if q == g.GOAL:
+        fr = stance_frame(final)
+        if math.hypot(fr.x - g.goal[0], fr.y - g.goal[1]) <= g.tolerance:
+            return Edge(q, None, arrive)
+    elif np.all(np.linalg.norm(final - g.step_start[q], axis=-1) <= c.joined):
+        return Edge(q, None, arrive)
+    g.plans_tried += 1
+    try:
+        if q == g.GOAL:
+            plan = planner.plan(final, goal=g.goal, tolerance=g.tolerance)
+        else:
+            plan = planner.plan(final, target_feet=g.step_start[q], search=search)
+    except FootstepPlanError:
+        g.plans_failed += 1
+        return None
+    return Edge(q, plan, arrive + c.planned_step_cost * len(plan.steps))
