@@ -51,6 +51,17 @@ def leg_fk(leg: int, q_leg, model: RobotModel | None = None) -> np.ndarray:
     return np.array([h[0] + vx, h[1] + vy * cr - vz * sr, h[2] + vy * sr + vz * cr])
 
 
+def knee_fk(leg: int, q_leg, model: RobotModel | None = None) -> np.ndarray:
+    """The knee joint of one leg in the body frame from its (hip_roll, hip_pitch, knee)."""
+    g = (model or load_model()).legs[leg]
+    r, p = float(q_leg[0]), float(q_leg[1])
+    a = _ry_apply(p, g.knee_offset)
+    vx, vy, vz = g.pitch_offset[0] + a[0], g.pitch_offset[1] + a[1], g.pitch_offset[2] + a[2]
+    cr, sr = math.cos(r), math.sin(r)
+    h = g.hip
+    return np.array([h[0] + vx, h[1] + vy * cr - vz * sr, h[2] + vy * sr + vz * cr])
+
+
 def feet_body(q, model: RobotModel | None = None) -> np.ndarray:
     """(4, 3) foot centres in the body frame from the 12 joint angles."""
     model = model or load_model()

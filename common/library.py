@@ -46,6 +46,11 @@ class Step:
     source_library: str = ""
     source_step: int = -1
     match_score: float = 0.0
+    # Steps without joint samples (planned): the footholds after the step (4, 3) and the
+    # body's hypothetical placement during its swing (x, y, z, yaw). None for the others,
+    # whose final feet come from the forward kinematics of their last sample.
+    end_feet: np.ndarray | None = None
+    planned_body: np.ndarray | None = None
 
     def __post_init__(self):
         self.start_feet = np.asarray(self.start_feet, float).reshape(4, 3)
@@ -60,6 +65,16 @@ class Step:
         self.stance = np.asarray(self.stance, bool).reshape(n, 4)
         if self.origin not in ORIGINS:
             raise LibraryError(f"step origin {self.origin!r} is not one of {ORIGINS}")
+        if self.end_feet is not None:
+            self.end_feet = np.asarray(self.end_feet, float).reshape(4, 3)
+            if not np.all(np.isfinite(self.end_feet)):
+                raise LibraryError("step field end_feet has NaN or infinite values")
+        if self.planned_body is not None:
+            self.planned_body = np.asarray(self.planned_body, float).reshape(4)
+            if not np.all(np.isfinite(self.planned_body)):
+                raise LibraryError("step field planned_body has NaN or infinite values")
+        if self.n == 0 and self.end_feet is None and self.origin == "planned":
+            raise LibraryError("a planned step without joint samples needs its footholds (end_feet)")
         for name in ("start_feet", "start_body_pos", "start_body_quat", "start_q", "t", "q",
                      "body_pos", "body_quat"):
             if not np.all(np.isfinite(getattr(self, name))):
@@ -80,6 +95,8 @@ class Step:
     def final_feet(self) -> np.ndarray:
         """Foot positions (world) at the end of the step, from the last sample's FK."""
         from .kinematics import feet_world
+        if self.end_feet is not None:
+            return self.end_feet.copy()
         if self.n == 0:
             return self.start_feet.copy()
         return feet_world(self.q[-1], Pose(self.body_pos[-1], quat_normalize(self.body_quat[-1])))
@@ -96,8 +113,16 @@ class Step:
             start_body_quat=q_apply(self.start_body_quat),
             body_pos=T.apply(self.body_pos) if self.n else self.body_pos,
             body_quat=q_apply(self.body_quat) if self.n else self.body_quat,
+            end_feet=None if self.end_feet is None else T.apply(self.end_feet),
+            planned_body=None if self.planned_body is None else _moved_xyz_yaw(T, self.planned_body),
             **changes,
         )
+
+
+def _moved_xyz_yaw(T: Pose, xyz_yaw) -> np.ndarray:
+    """An (x, y, z, yaw) placement moved by the rigid motion T (its yaw turns with T's)."""
+    from .frames import quat_to_rpy
+    return np.r_[T.apply(np.asarray(xyz_yaw[:3], float)), float(xyz_yaw[3]) + float(quat_to_rpy(T.quat)[2])]
 
 
 @dataclass
@@ -107,6 +132,9 @@ class Library:
     terrain: str = ""
     source: str = ""
     meta: dict = field(default_factory=dict)
+    plan_id: int = 0                    # set by the planner for each plan it publishes
+    goal: np.ndarray | None = None      # a plan's goal (x, y, z), world frame
+    goal_tolerance: float = 0.0
 
     def __len__(self):
         return len(self.steps)
@@ -135,7 +163,10 @@ class Library:
             return np.concatenate(arrs) if arrs else np.zeros((0, *width))
         header = {"format": FORMAT, "version": FORMAT_VERSION, "name": self.name,
                   "terrain": self.terrain, "source": self.source, "meta": self.meta,
-                  "nsteps": len(steps), "sample_rate": SAMPLE_RATE}
+                  "nsteps": len(steps), "sample_rate": SAMPLE_RATE, "plan_id": int(self.plan_id),
+                  "goal": None if self.goal is None else [float(v) for v in self.goal],
+                  "goal_tolerance": float(self.goal_tolerance)}
+        nan = np.full((4, 3), np.nan)
         arrays = dict(
             header=np.array(json.dumps(header)),
             offsets=offsets,
@@ -149,6 +180,9 @@ class Library:
             source_library=np.array([s.source_library for s in steps], dtype=str).reshape(-1),
             source_step=np.array([s.source_step for s in steps], dtype=np.int64),
             match_score=np.array([s.match_score for s in steps], dtype=float),
+            end_feet=np.array([nan if s.end_feet is None else s.end_feet for s in steps]).reshape(-1, 4, 3),
+            planned_body=np.array([np.full(4, np.nan) if s.planned_body is None else s.planned_body
+                                   for s in steps]).reshape(-1, 4),
         )
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
@@ -186,6 +220,9 @@ class Library:
         if len(off) != nsteps + 1 or off[0] != 0 or np.any(np.diff(off) < 0) or off[-1] != len(data["t"]):
             raise LibraryError(f"{path}: step offsets do not match {nsteps} steps of {len(data['t'])} samples")
         steps = []
+        # Written by earlier versions without them: no step carries footholds of its own.
+        end_feet = data.get("end_feet", np.full((nsteps, 4, 3), np.nan))
+        planned_body = data.get("planned_body", np.full((nsteps, 4), np.nan))
         try:
             for k in range(nsteps):
                 a, b = off[k], off[k + 1]
@@ -194,11 +231,16 @@ class Library:
                     data["start_q"][k], data["t"][a:b], data["q"][a:b], data["body_pos"][a:b],
                     data["body_quat"][a:b], data["stance"][a:b], str(data["origin"][k]),
                     str(data["source_library"][k]), int(data["source_step"][k]),
-                    float(data["match_score"][k])))
+                    float(data["match_score"][k]),
+                    None if np.isnan(end_feet[k]).all() else end_feet[k],
+                    None if np.isnan(planned_body[k]).all() else planned_body[k]))
         except (IndexError, ValueError, LibraryError) as e:
             raise LibraryError(f"{path}: step {len(steps)} is inconsistent: {e}") from None
+        goal = header.get("goal")
         return Library(steps, header.get("name", ""), header.get("terrain", ""),
-                       header.get("source", ""), header.get("meta", {}))
+                       header.get("source", ""), header.get("meta", {}), int(header.get("plan_id", 0)),
+                       None if goal is None else np.asarray(goal, float),
+                       float(header.get("goal_tolerance", 0.0)))
 
     # ------------------------------------------------------------ LCM (PLAN)
 
@@ -208,6 +250,9 @@ class Library:
         msg.utime = utime
         msg.name, msg.terrain, msg.source = self.name, self.terrain, self.source
         msg.meta_json = json.dumps(self.meta)
+        msg.plan_id = int(self.plan_id)
+        msg.goal = [0.0] * 3 if self.goal is None else [float(v) for v in self.goal]
+        msg.goal_tolerance = 0.0 if self.goal is None else float(self.goal_tolerance)
         msg.steps = []
         for i, s in enumerate(self.steps):
             m = step_t()
@@ -224,6 +269,9 @@ class Library:
             m.body_pos = s.body_pos.tolist()
             m.body_quat = s.body_quat.tolist()
             m.stance = s.stance.tolist()
+            m.has_end_feet = s.end_feet is not None
+            m.end_feet = (s.end_feet if s.end_feet is not None else np.zeros((4, 3))).tolist()
+            m.planned_body = (s.planned_body if s.planned_body is not None else np.zeros(4)).tolist()
             msg.steps.append(m)
         msg.nsteps = len(msg.steps)
         return msg
@@ -232,6 +280,9 @@ class Library:
     def from_lcm(msg) -> "Library":
         steps = [Step(m.start_feet, m.start_body_pos, m.start_body_quat, m.start_q, m.t, m.q,
                       m.body_pos, m.body_quat, m.stance, m.origin, m.source_library,
-                      m.source_step, m.match_score) for m in msg.steps]
+                      m.source_step, m.match_score, m.end_feet if m.has_end_feet else None,
+                      m.planned_body if m.has_end_feet else None) for m in msg.steps]
+        goal = np.asarray(msg.goal, float) if msg.goal_tolerance > 0 else None
         return Library(steps, msg.name, msg.terrain, msg.source,
-                       json.loads(msg.meta_json) if msg.meta_json else {})
+                       json.loads(msg.meta_json) if msg.meta_json else {}, int(msg.plan_id), goal,
+                       float(msg.goal_tolerance))

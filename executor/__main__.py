@@ -2,7 +2,8 @@
 
 A thin shell around executor.core.ExecutorCore: it subscribes to JOINT_STATE, BODY_POSE,
 TELEOP, ESTOP and EXECUTOR_COMMAND, runs one core tick every 10 ms on absolute deadlines
-(common.rate.RateLoop), publishes JOINT_COMMAND each tick and EXECUTOR_STATUS at 20 Hz.
+(common.rate.RateLoop), publishes JOINT_COMMAND and EXECUTOR_TICK (the stance annotation) each
+tick and EXECUTOR_STATUS at 20 Hz.
 Every message goes to executor.inputs.Inputs with its arrival time on the monotonic clock;
 it validates the message and builds each tick's TickInput, the same path the in-process
 harness takes. The core never sees a socket or a clock.
@@ -57,7 +58,8 @@ def parse_args(argv):
                     f"keeps it safe (stale state: hold, then damp; ESTOP; tilt beyond {safety.max_tilt:g} rad). "
                     "Reads JOINT_STATE, BODY_POSE, TELEOP, ESTOP, EXECUTOR_COMMAND (each message's "
                     "values checked; bad ones are counted in EXECUTOR_STATUS and never acted on); "
-                    f"publishes JOINT_COMMAND ({shell.rate:g} Hz) and EXECUTOR_STATUS ({shell.status_rate:g} Hz). "
+                    f"publishes JOINT_COMMAND and EXECUTOR_TICK ({shell.rate:g} Hz) and EXECUTOR_STATUS "
+                    f"({shell.status_rate:g} Hz). "
                     "LCM URL from LCM_DEFAULT_URL.")
     ap.add_argument("--terrain", default=shell.terrain, help="terrain spec of the map the robot walks on "
                     f"(common.terrain.load_terrain; default {shell.terrain})")
@@ -112,8 +114,11 @@ class Shell:
     def _input(self, t: float) -> TickInput:
         return self.inputs.tick_input(t)
 
-    def _publish_command(self, cmd):
-        self.bus.publish("JOINT_COMMAND", cmd.to_lcm(now_utime(), self.seq))
+    def _publish_command(self, cmd, out=None):
+        utime = now_utime()
+        self.bus.publish("JOINT_COMMAND", cmd.to_lcm(utime, self.seq))
+        if out is not None:
+            self.bus.publish("EXECUTOR_TICK", out.annotation(utime, self.seq))
         self.seq += 1
 
     def _publish_status(self, out, inp):
@@ -160,7 +165,7 @@ class Shell:
             if t_end is not None and t >= t_end:
                 break
             inp, out = self.step(t)
-            self._publish_command(out.command)
+            self._publish_command(out.command, out)
             if out.mode != last_mode:
                 log.info("mode %s: %s", MODE_NAMES[out.mode], out.reason)
                 last_mode = out.mode

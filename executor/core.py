@@ -79,6 +79,20 @@ class TickOutput:
     feet_target: np.ndarray | None = None
     safety_note: str = ""               # what the post-check changed in the command, if anything
     error: str = ""                     # why the tick failed (and damped), if it did
+    plan_id: int = 0                    # the plan being played back, 0 if none
+    plan_step: int = -1                 # ... and the index of its step being walked
+
+    def annotation(self, utime: int, seq: int):
+        """The EXECUTOR_TICK message (lcmtypes.executor_tick_t) of this tick: the stance
+        configuration that segments a recording into footsteps."""
+        from lcmtypes import executor_tick_t
+        m = executor_tick_t()
+        m.utime, m.seq, m.mode, m.step = int(utime), int(seq), int(self.mode), int(self.step)
+        m.stance = [bool(x) for x in self.stance]
+        flight = [i for i in range(4) if not self.stance[i]]
+        m.swing_leg = flight[0] if len(flight) == 1 else -1
+        m.plan_id, m.plan_step = int(self.plan_id), int(self.plan_step)
+        return m
 
 
 @dataclass

@@ -28,7 +28,7 @@ import numpy as np
 
 from common.frames import Pose, quat_from_rpy, quat_to_rpy, stance_frame
 from common.errors import KinematicsError
-from common.kinematics import leg_fk, leg_ik
+from common.kinematics import knee_fk, leg_fk, leg_ik
 from common.model import load_model, standing_pose
 
 from common.footholds import FootholdWeights, select_foothold, terrain_height
@@ -298,11 +298,7 @@ class CrawlGait:
 
     def _knee_rel(self, leg: int) -> np.ndarray:
         """Knee minus foot at the standing pose, world axes (for the shin check)."""
-        from common.kinematics import _rx, _ry
-        g = self.model.legs[leg]
-        q = standing_pose()[3 * leg:3 * leg + 3]
-        Rp = _rx(q[0]) @ _ry(q[1])
-        knee = g.hip + _rx(q[0]) @ g.pitch_offset + Rp @ g.knee_offset
+        knee = knee_fk(leg, standing_pose()[3 * leg:3 * leg + 3], self.model)
         rel = knee - self.nominal[leg]
         yaw = stance_frame(self.footholds).yaw
         c, s = np.cos(yaw), np.sin(yaw)

@@ -9,6 +9,7 @@ from .driver_status_t import driver_status_t as driver_status_t
 from .estop_t import estop_t as estop_t
 from .executor_command_t import executor_command_t as executor_command_t
 from .executor_status_t import executor_status_t as executor_status_t
+from .executor_tick_t import executor_tick_t as executor_tick_t
 from .goal_t import goal_t as goal_t
 from .joint_command_t import joint_command_t as joint_command_t
 from .joint_state_t import joint_state_t as joint_state_t

@@ -10,11 +10,11 @@ import struct
 class executor_status_t(object):
     """ executor, 10 Hz or more. """
 
-    __slots__ = ["utime", "mode", "mode_name", "reason", "step", "stance", "body_pos", "pose_fresh", "joints_fresh", "ticks", "late_ticks", "period_mean_ms", "period_p99_ms", "period_err_p50_ms", "period_err_p99_ms", "period_err_max_ms", "compute_p50_ms", "compute_p99_ms", "compute_max_ms", "bad_messages", "bad_joint_state", "bad_body_pose", "bad_teleop", "bad_estop", "bad_command", "last_bad_message", "tick_errors", "last_tick_error"]
+    __slots__ = ["utime", "mode", "mode_name", "reason", "step", "stance", "body_pos", "pose_fresh", "joints_fresh", "plan_id", "ticks", "late_ticks", "period_mean_ms", "period_p99_ms", "period_err_p50_ms", "period_err_p99_ms", "period_err_max_ms", "compute_p50_ms", "compute_p99_ms", "compute_max_ms", "bad_messages", "bad_joint_state", "bad_body_pose", "bad_teleop", "bad_estop", "bad_command", "last_bad_message", "tick_errors", "last_tick_error"]
 
-    __typenames__ = ["int64_t", "int8_t", "string", "string", "int32_t", "boolean", "double", "boolean", "boolean", "int64_t", "int64_t", "double", "double", "double", "double", "double", "double", "double", "double", "int32_t", "int32_t", "int32_t", "int32_t", "int32_t", "int32_t", "string", "int32_t", "string"]
+    __typenames__ = ["int64_t", "int8_t", "string", "string", "int32_t", "boolean", "double", "boolean", "boolean", "int64_t", "int64_t", "int64_t", "double", "double", "double", "double", "double", "double", "double", "double", "int32_t", "int32_t", "int32_t", "int32_t", "int32_t", "int32_t", "string", "int32_t", "string"]
 
-    __dimensions__ = [None, None, None, None, None, [4], [3], None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, [4], [3], None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None, None]
 
     MODE_LIMP = 0
     MODE_STAND = 1
@@ -59,8 +59,14 @@ class executor_status_t(object):
         """ LCM Type: boolean """
         self.joints_fresh = False
         """ LCM Type: boolean """
-        self.ticks = 0
+        self.plan_id = 0
         """ LCM Type: int64_t """
+        self.ticks = 0
+        """
+        the newest complete PLAN the executor holds, 0 if none
+        LCM Type: int64_t
+        """
+
         self.late_ticks = 0
         """ LCM Type: int64_t """
         self.period_mean_ms = 0.0
@@ -134,7 +140,7 @@ class executor_status_t(object):
         buf.write(struct.pack(">i", self.step))
         buf.write(struct.pack('>4b', *self.stance[:4]))
         buf.write(struct.pack('>3d', *self.body_pos[:3]))
-        buf.write(struct.pack(">bbqqddddddddiiiiii", self.pose_fresh, self.joints_fresh, self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p50_ms, self.period_err_p99_ms, self.period_err_max_ms, self.compute_p50_ms, self.compute_p99_ms, self.compute_max_ms, self.bad_messages, self.bad_joint_state, self.bad_body_pose, self.bad_teleop, self.bad_estop, self.bad_command))
+        buf.write(struct.pack(">bbqqqddddddddiiiiii", self.pose_fresh, self.joints_fresh, self.plan_id, self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p50_ms, self.period_err_p99_ms, self.period_err_max_ms, self.compute_p50_ms, self.compute_p99_ms, self.compute_max_ms, self.bad_messages, self.bad_joint_state, self.bad_body_pose, self.bad_teleop, self.bad_estop, self.bad_command))
         __last_bad_message_encoded = self.last_bad_message.encode('utf-8')
         buf.write(struct.pack('>I', len(__last_bad_message_encoded)+1))
         buf.write(__last_bad_message_encoded)
@@ -168,7 +174,7 @@ class executor_status_t(object):
         self.body_pos = struct.unpack('>3d', buf.read(24))
         self.pose_fresh = bool(struct.unpack('b', buf.read(1))[0])
         self.joints_fresh = bool(struct.unpack('b', buf.read(1))[0])
-        self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p50_ms, self.period_err_p99_ms, self.period_err_max_ms, self.compute_p50_ms, self.compute_p99_ms, self.compute_max_ms, self.bad_messages, self.bad_joint_state, self.bad_body_pose, self.bad_teleop, self.bad_estop, self.bad_command = struct.unpack(">qqddddddddiiiiii", buf.read(104))
+        self.plan_id, self.ticks, self.late_ticks, self.period_mean_ms, self.period_p99_ms, self.period_err_p50_ms, self.period_err_p99_ms, self.period_err_max_ms, self.compute_p50_ms, self.compute_p99_ms, self.compute_max_ms, self.bad_messages, self.bad_joint_state, self.bad_body_pose, self.bad_teleop, self.bad_estop, self.bad_command = struct.unpack(">qqqddddddddiiiiii", buf.read(112))
         __last_bad_message_len = struct.unpack('>I', buf.read(4))[0]
         self.last_bad_message = buf.read(__last_bad_message_len)[:-1].decode('utf-8', 'replace')
         self.tick_errors = struct.unpack(">i", buf.read(4))[0]
@@ -179,7 +185,7 @@ class executor_status_t(object):
     @staticmethod
     def _get_hash_recursive(parents):
         if executor_status_t in parents: return 0
-        tmphash = (0x2ce9037ca8b68ec6) & 0xffffffffffffffff
+        tmphash = (0x8d7bf98d89b30b5e) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

@@ -12,11 +12,11 @@ import lcmtypes
 class library_t(object):
     """ planner -> executor on PLAN: the final library. """
 
-    __slots__ = ["utime", "name", "terrain", "source", "meta_json", "nsteps", "steps"]
+    __slots__ = ["utime", "name", "terrain", "source", "meta_json", "plan_id", "goal", "goal_tolerance", "nsteps", "steps"]
 
-    __typenames__ = ["int64_t", "string", "string", "string", "string", "int32_t", "lcmtypes.step_t"]
+    __typenames__ = ["int64_t", "string", "string", "string", "string", "int64_t", "double", "double", "int32_t", "lcmtypes.step_t"]
 
-    __dimensions__ = [None, None, None, None, None, None, ["nsteps"]]
+    __dimensions__ = [None, None, None, None, None, None, [3], None, None, ["nsteps"]]
 
     def __init__(self):
         self.utime = 0
@@ -29,8 +29,26 @@ class library_t(object):
         """ LCM Type: string """
         self.meta_json = ""
         """ LCM Type: string """
+        self.plan_id = 0
+        """ LCM Type: int64_t """
+        self.goal = [ 0.0 for dim0 in range(3) ]
+        """
+        set by the planner for each plan it publishes, 0 otherwise
+        LCM Type: double[3]
+        """
+
+        self.goal_tolerance = 0.0
+        """
+        the goal of a plan, world frame
+        LCM Type: double
+        """
+
         self.nsteps = 0
-        """ LCM Type: int32_t """
+        """
+        ... and its radius; 0 when the library has no goal
+        LCM Type: int32_t
+        """
+
         self.steps = []
         """ LCM Type: lcmtypes.step_t[nsteps] """
 
@@ -58,7 +76,9 @@ class library_t(object):
         buf.write(struct.pack('>I', len(__meta_json_encoded)+1))
         buf.write(__meta_json_encoded)
         buf.write(b"\0")
-        buf.write(struct.pack(">i", self.nsteps))
+        buf.write(struct.pack(">q", self.plan_id))
+        buf.write(struct.pack('>3d', *self.goal[:3]))
+        buf.write(struct.pack(">di", self.goal_tolerance, self.nsteps))
         for i0 in range(self.nsteps):
             assert self.steps[i0]._get_packed_fingerprint() == lcmtypes.step_t._get_packed_fingerprint()
             self.steps[i0]._encode_one(buf)
@@ -85,7 +105,9 @@ class library_t(object):
         self.source = buf.read(__source_len)[:-1].decode('utf-8', 'replace')
         __meta_json_len = struct.unpack('>I', buf.read(4))[0]
         self.meta_json = buf.read(__meta_json_len)[:-1].decode('utf-8', 'replace')
-        self.nsteps = struct.unpack(">i", buf.read(4))[0]
+        self.plan_id = struct.unpack(">q", buf.read(8))[0]
+        self.goal = struct.unpack('>3d', buf.read(24))
+        self.goal_tolerance, self.nsteps = struct.unpack(">di", buf.read(12))
         self.steps = []
         for i0 in range(self.nsteps):
             self.steps.append(lcmtypes.step_t._decode_one(buf))
@@ -95,7 +117,7 @@ class library_t(object):
     def _get_hash_recursive(parents):
         if library_t in parents: return 0
         newparents = parents + [library_t]
-        tmphash = (0x3738c61e198b1634+ lcmtypes.step_t._get_hash_recursive(newparents)) & 0xffffffffffffffff
+        tmphash = (0x1c34ff3b948e798e+ lcmtypes.step_t._get_hash_recursive(newparents)) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

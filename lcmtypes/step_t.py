@@ -10,11 +10,11 @@ import struct
 class step_t(object):
     """ One footstep of a trajectory library (docs/formats.md): start state, action, origin. """
 
-    __slots__ = ["index", "origin", "source_library", "source_step", "match_score", "start_feet", "start_body_pos", "start_body_quat", "start_q", "n", "t", "q", "body_pos", "body_quat", "stance"]
+    __slots__ = ["index", "origin", "source_library", "source_step", "match_score", "start_feet", "start_body_pos", "start_body_quat", "start_q", "n", "t", "q", "body_pos", "body_quat", "stance", "has_end_feet", "end_feet", "planned_body"]
 
-    __typenames__ = ["int32_t", "string", "string", "int32_t", "double", "double", "double", "double", "double", "int32_t", "double", "double", "double", "double", "boolean"]
+    __typenames__ = ["int32_t", "string", "string", "int32_t", "double", "double", "double", "double", "double", "int32_t", "double", "double", "double", "double", "boolean", "boolean", "double", "double"]
 
-    __dimensions__ = [None, None, None, None, None, [4, 3], [3], [4], [12], None, ["n"], ["n", 12], ["n", 3], ["n", 4], ["n", 4]]
+    __dimensions__ = [None, None, None, None, None, [4, 3], [3], [4], [12], None, ["n"], ["n", 12], ["n", 3], ["n", 4], ["n", 4], None, [4, 3], [4]]
 
     def __init__(self):
         self.index = 0
@@ -23,7 +23,7 @@ class step_t(object):
         """ LCM Type: string """
         self.source_library = ""
         """
-        "recorded", "planned" or "transferred"
+        "recorded", "synthetic", "planned" or "transferred"
         LCM Type: string
         """
 
@@ -71,6 +71,22 @@ class step_t(object):
         """ LCM Type: double[n][4] """
         self.stance = []
         """ LCM Type: boolean[n][4] """
+        self.has_end_feet = False
+        """
+        true = foot on the ground
+        Steps without joint samples (planned, n = 0) carry their footholds and a hypothetical
+        body placement instead; the crawl walks them.
+        LCM Type: boolean
+        """
+
+        self.end_feet = [ [ 0.0 for dim1 in range(3) ] for dim0 in range(4) ]
+        """ LCM Type: double[4][3] """
+        self.planned_body = [ 0.0 for dim0 in range(4) ]
+        """
+        foot positions after the step, world frame
+        LCM Type: double[4]
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -104,6 +120,10 @@ class step_t(object):
             buf.write(struct.pack('>4d', *self.body_quat[i0][:4]))
         for i0 in range(self.n):
             buf.write(struct.pack('>4b', *self.stance[i0][:4]))
+        buf.write(struct.pack(">b", self.has_end_feet))
+        for i0 in range(4):
+            buf.write(struct.pack('>3d', *self.end_feet[i0][:3]))
+        buf.write(struct.pack('>4d', *self.planned_body[:4]))
 
     @staticmethod
     def decode(data: bytes):
@@ -144,12 +164,17 @@ class step_t(object):
         self.stance = []
         for i0 in range(self.n):
             self.stance.append([bool(x) for x in struct.unpack('>4b', buf.read(4))])
+        self.has_end_feet = bool(struct.unpack('b', buf.read(1))[0])
+        self.end_feet = []
+        for i0 in range(4):
+            self.end_feet.append(struct.unpack('>3d', buf.read(24)))
+        self.planned_body = struct.unpack('>4d', buf.read(32))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if step_t in parents: return 0
-        tmphash = (0xe1dc00161b4593e6) & 0xffffffffffffffff
+        tmphash = (0x5333c3e61692e34f) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

@@ -32,7 +32,7 @@ import numpy as np
 from common.errors import TrajlibError
 from common.footholds import FootholdWeights, foothold_costs
 from common.frames import stance_frame
-from common.kinematics import leg_fk
+from common.kinematics import knee_fk, leg_fk
 from common.model import load_model, standing_pose
 
 SWING_ORDER = (3, 1, 2, 0)      # the crawl's order: back_right, front_right, back_left, front_left
@@ -230,13 +230,8 @@ class FootstepPlanner:
 
     def _knee_from_foot(self, leg):
         """Knee minus foot at the standing pose, body frame (for the shin check)."""
-        g = self.model.legs[leg]
-        r, p = standing_pose()[3 * leg:3 * leg + 2]
-        cr, sr, cp, sp = math.cos(r), math.sin(r), math.cos(p), math.sin(p)
-        Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-        Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-        knee = g.hip + Rx @ g.pitch_offset + Rx @ Ry @ g.knee_offset
-        return knee - leg_fk(leg, standing_pose()[3 * leg:3 * leg + 3], self.model)
+        q = standing_pose()[3 * leg:3 * leg + 3]
+        return knee_fk(leg, q, self.model) - leg_fk(leg, q, self.model)
 
     # -- terrain
 

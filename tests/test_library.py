@@ -30,7 +30,8 @@ def library():
     rng = np.random.default_rng(0)
     steps = [make_step(rng, n=30 + 5 * i) for i in range(5)]
     steps.append(make_step(rng, origin="transferred", source_library="lib_B", source_step=3, match_score=0.12))
-    steps.append(make_step(rng, n=0, origin="planned"))
+    steps.append(make_step(rng, n=0, origin="planned", end_feet=np.full((4, 3), 0.2),
+                           planned_body=[0.2, 0.2, 0.14, 0.1]))
     steps.append(make_step(rng, origin="synthetic"))
     return Library(steps, name="test", terrain="real:B", source="unit test", meta={"k": [1, 2]})
 
@@ -154,3 +155,28 @@ def test_saved_files_are_readable_and_keep_long_names(tmp_path, library):
     finally:
         os.umask(umask)
     assert Library.load(path).steps[0].source_library == "L" * 600
+
+
+def test_planned_steps_keep_footholds_body_and_the_plan_goal(tmp_path):
+    """A planned step (n = 0) carries its footholds and hypothetical body placement through
+    the file, the PLAN message and a rigid motion; the plan's id and goal travel too."""
+    from common.frames import Pose, quat_from_rpy
+    feet = np.array([[0.38, 0.385, 0.01], [0.38, 0.215, 0.01], [0.22, 0.385, 0.01], [0.22, 0.215, 0.01]])
+    end = feet.copy()
+    end[3, 0] += 0.1
+    empty = dict(t=np.zeros(0), q=np.zeros((0, 12)), body_pos=np.zeros((0, 3)),
+                 body_quat=np.zeros((0, 4)), stance=np.zeros((0, 4), bool))
+    st = Step(feet, [0.3, 0.3, 0.135], [1, 0, 0, 0], standing_pose(), **empty, origin="planned",
+              end_feet=end, planned_body=[0.31, 0.3, 0.135, 0.0])
+    lib = Library([st], name="plan", plan_id=42, goal=np.array([1.0, 0.3, 0.0]), goal_tolerance=0.05)
+    for back in (Library.load(lib.save(tmp_path / "p.npz")), Library.from_lcm(lib.to_lcm())):
+        s = back.steps[0]
+        assert s.n == 0 and s.origin == "planned"
+        assert np.allclose(s.final_feet(), end) and np.allclose(s.planned_body, [0.31, 0.3, 0.135, 0.0])
+        assert back.plan_id == 42 and np.allclose(back.goal, [1.0, 0.3, 0.0]) and back.goal_tolerance == 0.05
+    T = Pose(np.array([1.0, 2.0, 0.0]), quat_from_rpy(0.0, 0.0, np.pi / 2))
+    moved = st.transformed(T)
+    assert np.allclose(moved.final_feet(), T.apply(end))
+    assert np.allclose(moved.planned_body, [*T.apply([0.31, 0.3, 0.135]), np.pi / 2])
+    with pytest.raises(LibraryError, match="footholds"):
+        Step(feet, [0.3, 0.3, 0.135], [1, 0, 0, 0], standing_pose(), **empty, origin="planned")

@@ -153,3 +153,19 @@ def test_ik_world_roundtrip_standing():
     from common.kinematics import ik_world
     np.testing.assert_allclose(ik_world(feet_world(q, body), body), q, atol=1e-9)
     np.testing.assert_allclose(ik_body(feet_body(q)), q, atol=1e-12)
+
+
+def test_knee_fk_is_the_chain_up_to_the_knee():
+    """Pinned by the URDF geometry: at zero angles the knee is hip + the two offsets; the
+    lower leg (knee to foot) keeps its length; the knee angle does not move the knee."""
+    from common.kinematics import knee_fk
+    m = load_model()
+    rng = np.random.default_rng(3)
+    for leg in range(4):
+        g = m.legs[leg]
+        assert np.allclose(knee_fk(leg, [0.0, 0.0, 0.0]), g.hip + g.pitch_offset + g.knee_offset)
+        for _ in range(20):
+            q = rng.uniform(-1.0, 1.0, 3)
+            k = knee_fk(leg, q)
+            assert np.linalg.norm(leg_fk(leg, q) - k) == pytest.approx(np.linalg.norm(g.foot_offset), abs=1e-12)
+            assert np.allclose(knee_fk(leg, q + [0.0, 0.0, 0.5]), k)
