@@ -126,3 +126,14 @@ VALIDATORS = {
     "joint_state_t": validate_joint_state,
     "body_pose_t": validate_body_pose,
 }
+
+
+def validate_goal(msg, channel: str = "GOAL") -> str | None:
+    """goal_t: a finite position within MAX_POSITION, a finite yaw and a tolerance > 0."""
+    why = _first(_utime(channel, "utime", msg.utime),
+                 _numbers(channel, "pos", msg.pos, MAX_POSITION),
+                 _number(channel, "yaw", msg.yaw, 2 * math.pi * 100),
+                 _number(channel, "tolerance", msg.tolerance, MAX_POSITION))
+    if why is None and not msg.tolerance > 0:
+        why = f"{channel}.tolerance = {msg.tolerance} must be > 0"
+    return why

@@ -15,6 +15,7 @@ from .joint_command_t import joint_command_t as joint_command_t
 from .joint_state_t import joint_state_t as joint_state_t
 from .library_t import library_t as library_t
 from .mocap_status_t import mocap_status_t as mocap_status_t
+from .planner_status_t import planner_status_t as planner_status_t
 from .sim_state_t import sim_state_t as sim_state_t
 from .step_t import step_t as step_t
 from .teleop_t import teleop_t as teleop_t

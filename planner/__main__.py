@@ -1,15 +1,19 @@
-"""`trajlib planner` / `python -m planner`: transfer step libraries to new terrain, offline.
+"""`trajlib planner` / `python -m planner`: transfer, search, and the planner process.
 
 Subcommands (each is one `cmd_<name>(args)` function plus its `add_<name>(subparsers)`;
 adding one is adding those two and a line in SUBCOMMANDS):
 
+- `plan`: transfer and search in one (Algorithm 1): the final library from a start to a
+  goal, its report and, with --figure, the paper's Fig. 10.
+- `serve`: the planner process on LCM (GOAL in; PLAN and PLANNER_STATUS out).
 - `transfer`: match the steps of one or more libraries to a terrain by local height
   features (paper, section V); writes the transferred library, a JSON report and,
   with --figure, a picture of the steps on the height map.
 - `pca`: build the PCA basis of the features from boards (the shipped one is built from
   the project's own boards in data/boards; --real builds one from the real boards).
 - `synthetic`: write a library of steps made from the robot model on a terrain (for
-  trying transfer out without recorded steps).
+  trying transfer and search out without recorded steps; --walks: crawl walks planned by
+  the footstep planner, whose steps chain as a recorded walk's do).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +33,7 @@ from common.library import Library
 from common.terrain import load_terrain, project_board, project_board_names, real_board
 
 from .features import DEFAULT_BASIS, PCABasis, PlannerError, build_basis
+from .plan import PlanConfig as PlanConfigDefaults
 
 log = logging.getLogger("planner")
 
@@ -181,6 +187,9 @@ def add_synthetic(sub):
     p.add_argument("--out", "-o", required=True)
     p.add_argument("-n", type=int, default=40, help="number of steps (default %(default)s)")
     p.add_argument("--course", action="store_true", help="walks along +x instead of random poses")
+    p.add_argument("--walks", metavar="X0,Y0,YAW,X1,Y1", action="append",
+                   help="a crawl walk planned by the footstep planner from the nominal stance at (X0, Y0, YAW) "
+                   "to (X1, Y1), as 100 Hz steps (repeat for several walks)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--terrain-dir")
     return p
@@ -189,7 +198,10 @@ def add_synthetic(sub):
 def cmd_synthetic(args) -> int:
     from . import synthetic
     terrain = load_terrain(args.terrain, terrain_dir=args.terrain_dir)
-    if args.course:
+    if args.walks:
+        walks = [_numbers(w, "--walks", "X0,Y0,YAW,X1,Y1", 5) for w in args.walks]
+        lib = synthetic.walking_library(terrain, walks, name=Path(args.out).stem)
+    elif args.course:
         lib = synthetic.course_library(terrain, n=args.n, seed=args.seed, name=Path(args.out).stem)
     else:
         lib = synthetic.standing_library(terrain, synthetic.random_poses(terrain, args.n, seed=args.seed),
@@ -200,8 +212,168 @@ def cmd_synthetic(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- plan
+
+
+def _numbers(text: str, what: str, form: str, n: int, optional: int = 0) -> list:
+    """n comma-separated finite numbers (the last `optional` of them may be left out: 0)."""
+    try:
+        v = [float(t) for t in text.split(",")]
+    except ValueError:
+        v = []
+    if not n - optional <= len(v) <= n or not all(np.isfinite(v)):
+        raise PlannerError(f"{what} {text!r}: expected {form} (metres, radians)")
+    return v + [0.0] * (n - len(v))
+
+
+def _add_library_args(p):
+    p.add_argument("--library", "-l", action="append", metavar="L",
+                   help="source library .npz (repeat for several); none: the footstep planner alone")
+    p.add_argument("--source-terrain", metavar="S",
+                   help="terrain the libraries were recorded on (default: each library's own)")
+    p.add_argument("--transferred", action="store_true",
+                   help="the libraries are already on --terrain: search them without transfer")
+    p.add_argument("--basis", default=str(DEFAULT_BASIS), help="PCA basis .npz (default: %(default)s)")
+    p.add_argument("--terrain-dir", help="folder of the real boards (board_<NAME>.npz) for real:NAME specs")
+
+
+def _source_library(args, terrain):
+    """(library, source terrain) of --library / --source-terrain; (None, None) without (an
+    empty --library, as a launch file's unset variable gives, is none)."""
+    paths = [p for p in args.library or [] if p]
+    if not paths:
+        return None, None
+    args.library = paths
+    libs = [_load_library(p) for p in paths]
+    if args.transferred:
+        steps = [s for lib in libs for s in lib.steps]
+        return Library(steps, name="+".join(Path(p).stem for p in args.library), terrain=terrain.name), terrain
+    specs = {args.source_terrain or lib.terrain for lib in libs}
+    if "" in specs or None in specs:
+        raise PlannerError("a library does not say which terrain it was recorded on; give --source-terrain")
+    if len(specs) > 1:
+        raise PlannerError(f"libraries recorded on different terrains {sorted(specs)}: transfer them "
+                           f"one by one (trajlib planner transfer), then plan with --transferred")
+    source = load_terrain(specs.pop(), terrain_dir=args.terrain_dir)
+    steps = [s for lib in libs for s in lib.steps]
+    return Library(steps, name="+".join(Path(p).stem for p in args.library), terrain=libs[0].terrain), source
+
+
+def add_plan(sub):
+    p = sub.add_parser("plan", help="transfer and search: the final library (PLAN) from a start to a goal",
+                       description="Algorithm 1 of the paper in one command: transfer the libraries onto --terrain "
+                       "(unless --transferred), build the topological graph whose edges the footstep planner "
+                       "fills, search it from --start to the goal region and write the final library: every "
+                       "step on the path and every planned step between them, in order (docs/planner.md).")
+    _add_library_args(p)
+    p.add_argument("--terrain", "-t", required=True, metavar="T", help="terrain spec or file to plan on")
+    p.add_argument("--start", required=True, metavar="X,Y,YAW", help="start: the nominal stance centred here")
+    p.add_argument("--goal", required=True, metavar="X,Y", help="goal position, m")
+    p.add_argument("--tolerance", type=float, default=PlanConfigDefaults.tolerance,
+                   help="goal region radius, m (default %(default)s)")
+    p.add_argument("--out", "-o", required=True, metavar="PLAN.npz", help="final library .npz to write")
+    p.add_argument("--report", metavar="R", help="JSON report (default: PLAN with suffix .report.json)")
+    p.add_argument("--figure", metavar="F", help="also draw the plan on the height map (PNG), as the paper's Fig. 10")
+    p.add_argument("--progress", action="store_true", help="show the progress bar even when stderr is not a TTY")
+    return p
+
+
+def cmd_plan(args) -> int:
+    from .plan import PlanConfig, nominal_stance, plan_from_library, plan_transferred
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise PlannerError(f"--out {out}: a library file must end in .npz")
+    terrain = load_terrain(args.terrain, terrain_dir=args.terrain_dir)
+    x, y, yaw = _numbers(args.start, "--start", "X,Y[,YAW]", 3, optional=1)
+    goal = _numbers(args.goal, "--goal", "X,Y", 2)
+    if not (np.isfinite(args.tolerance) and args.tolerance > 0):
+        raise PlannerError(f"--tolerance {args.tolerance}: must be a finite number > 0")
+    if not bool(terrain.contains(x, y)):
+        raise PlannerError(f"--start {args.start}: off the map {terrain.name} (extent {terrain.extent})")
+    library, source = _source_library(args, terrain)
+    config = PlanConfig(tolerance=args.tolerance)
+    start = nominal_stance(terrain, x, y, yaw, config.footsteps)
+    bar = _ProgressBar("graph", args.progress)
+    if library is None:
+        res = plan_transferred(Library([], name="no library", terrain=terrain.name), terrain, start, goal, config,
+                               progress=bar)
+    elif args.transferred:
+        res = plan_transferred(library, terrain, start, goal, config, progress=bar)
+    else:
+        res = plan_from_library(library, source, terrain, start, goal, config, PCABasis.load(args.basis),
+                                progress=bar)
+    bar.close()
+    res.library.save(out)
+    report_path = Path(args.report) if args.report else out.with_suffix(".report.json")
+    report = {"terrain": args.terrain, "start": [x, y, yaw], "libraries": args.library or [],
+              "out": str(out), **res.report}
+    write_text_atomic(report_path, json.dumps(report, indent=1, default=float) + "\n")
+    r = res.report
+    t = r["timings_s"]
+    print(f"plan {r['plan_id']}: {r['steps']} steps ({r['library_steps']} from the library, {r['planned_steps']} "
+          f"planned) to ({goal[0]:.2f}, {goal[1]:.2f}); graph {r['graph']['nodes']} nodes, "
+          f"{r['graph']['edges']} edges; " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
+    print(f"wrote {out} and {report_path}")
+    if args.figure:
+        from .plots import save_plan_figure
+        save_plan_figure(args.figure, res.library, terrain)
+        print(f"figure: {args.figure}")
+    return 0
+
+
+class _ProgressBar:
+    """A one-line progress bar on stderr when it is a terminal (or when forced)."""
+
+    def __init__(self, what: str, force: bool = False):
+        self.what, self.on, self.shown = what, force or sys.stderr.isatty(), False
+
+    def __call__(self, done: int, total: int):
+        if self.on and (done == total or done % 5 == 0):
+            n = int(30 * done / max(total, 1))
+            sys.stderr.write(f"\r{self.what} [{'#' * n}{'.' * (30 - n)}] {done}/{total}")
+            sys.stderr.flush()
+            self.shown = True
+
+    def close(self):
+        if self.shown:
+            sys.stderr.write("\n")
+
+
+# ---------------------------------------------------------------- serve
+
+
+def add_serve(sub):
+    p = sub.add_parser("serve", help="the planner process: GOAL in, PLAN and PLANNER_STATUS out, on LCM",
+                       description="The planner as one of the stack's processes (docs/planner.md): subscribes "
+                       "GOAL, JOINT_STATE, BODY_POSE and EXECUTOR_STATUS; on a goal, plans from the robot's "
+                       "current stance and publishes PLAN (again every 0.5 s until EXECUTOR_STATUS reports "
+                       "its id) and PLANNER_STATUS (2 Hz). A new goal cancels the search under way. LCM URL "
+                       "from LCM_DEFAULT_URL.")
+    _add_library_args(p)
+    p.add_argument("--terrain", "-t", required=True, metavar="T", help="terrain spec or file the robot is on")
+    p.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
+    return p
+
+
+def cmd_serve(args) -> int:
+    from .serve import serve
+    from .service import PlannerService
+    terrain = load_terrain(args.terrain, terrain_dir=args.terrain_dir)
+    library, source = _source_library(args, terrain)
+    service = PlannerService(terrain, library, None if args.transferred else source,
+                             basis=PCABasis.load(args.basis))
+    if library is not None:
+        t0 = time.perf_counter()
+        lib = service.transferred()              # before the first goal, not after it
+        log.info("library on %s: %d of %d steps in %.2f s", terrain.name, len(lib), len(library),
+                 time.perf_counter() - t0)
+    return serve(service, args.duration)
+
+
 # name -> (add parser, run)
 SUBCOMMANDS = {
+    "plan": (add_plan, cmd_plan),
+    "serve": (add_serve, cmd_serve),
     "transfer": (add_transfer, cmd_transfer),
     "pca": (add_pca, cmd_pca),
     "synthetic": (add_synthetic, cmd_synthetic),
@@ -209,8 +381,9 @@ SUBCOMMANDS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=PROG, description="The planner, offline: transfer step libraries to a new "
-                                 "terrain by local height features (and, later, search to a goal).")
+    ap = argparse.ArgumentParser(prog=PROG, description="The planner: transfer step libraries to a new terrain by "
+                                 "local height features, search the topological graph to a goal (offline with "
+                                 "'plan', or as the stack's process with 'serve').")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     for name, (add, run) in SUBCOMMANDS.items():
         add(sub).set_defaults(run=run)

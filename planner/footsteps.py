@@ -56,8 +56,9 @@ class FootstepConfig:
     margin: float = 0.03                # centre of mass inside the support triangle, m
     com_offset: tuple = (0.0, 0.0)      # centre of mass from the body origin, body frame
     reach_margin: float = 0.03          # joint angles this far inside their limits, rad
+    clearance: float = 0.035            # swing foot above the higher end of its path, m (the crawl's)
     turn_per_step: float = 0.25         # heading change of the action lattice per step, rad
-    target_tol: float = 0.02            # each foot within this of the target stance's, m
+    target_tol: float = 0.02            # each foot within this of the target stance's (3D), m
     weight: float = 2.0                 # A* inflation: plans at most this much above optimal
     terrain_weight: float = 1.0         # foothold cost (common.footholds units) per step
     grid: float = 0.01                  # stances closer than this per foot are one node, m
@@ -153,10 +154,17 @@ def reachable(legs, feet_body, margin: float = 0.0, model=None) -> np.ndarray:
     common.kinematics' closed-form IK, vectorised for the planner's feasibility checks."""
     t = _leg_table(model or load_model())
     p = np.asarray(feet_body, float)
-    legs = np.broadcast_to(np.asarray(legs, int), p.shape[:-1])
-    hip = t.hip[legs]
+    if np.ndim(legs) == 0:              # one leg: its constants as scalars, no indexing
+        legs = int(legs)
+        hip, front, psi_f = t.hip[legs], bool(t.front[legs]), float(t.psi_f[legs])
+        s, L1, L2 = float(t.s[legs]), float(t.L1[legs]), float(t.L2[legs])
+        lo, hi = t.lo[legs], t.hi[legs]
+    else:
+        legs = np.broadcast_to(np.asarray(legs, int), p.shape[:-1])
+        hip, front, psi_f = t.hip[legs], t.front[legs], t.psi_f[legs]
+        s, L1, L2 = t.s[legs], t.L1[legs], t.L2[legs]
+        lo, hi = t.lo[legs], t.hi[legs]
     dx, dy, dz = p[..., 0] - hip[..., 0], p[..., 1] - hip[..., 1], p[..., 2] - hip[..., 2]
-    s, L1, L2 = t.s[legs], t.L1[legs], t.L2[legs]
     ryz2 = dy * dy + dz * dz
     ok = ryz2 >= s * s
     z_l = -np.sqrt(np.maximum(ryz2 - s * s, 0.0))
@@ -165,10 +173,10 @@ def reachable(legs, feet_body, margin: float = 0.0, model=None) -> np.ndarray:
     c = (r2 - L1 * L1 - L2 * L2) / (2 * L1 * L2)
     ok &= np.abs(c) <= 1.0
     gamma = np.arccos(np.clip(c, -1.0, 1.0))
-    gamma = np.where(t.front[legs], -gamma, gamma)     # front knees fold backwards
+    gamma = np.where(front, -gamma, gamma)             # front knees fold backwards
     pitch = np.arctan2(-dx, -z_l) - np.arctan2(L2 * np.sin(gamma), L1 + L2 * np.cos(gamma))
-    knee = gamma - t.psi_f[legs]
-    lo, hi = t.lo[legs] + margin, t.hi[legs] - margin
+    knee = gamma - psi_f
+    lo, hi = lo + margin, hi - margin
     for j, a in enumerate((roll, pitch, knee)):
         if j:
             a = _wrap_into(a, lo[..., j], hi[..., j])
@@ -227,6 +235,7 @@ class FootstepPlanner:
         # Every candidate is its own nominal point here: only the terrain terms count.
         self._weights = dataclasses.replace(c.foothold, distance=0.0)
         self._knee = np.array([self._knee_from_foot(leg) for leg in range(4)])
+        self._cache: dict = {}
 
     def _knee_from_foot(self, leg):
         """Knee minus foot at the standing pose, body frame (for the shin check)."""
@@ -253,28 +262,52 @@ class FootstepPlanner:
         pitch = -math.atan2(front[2] - rear[2], max(run, 1e-6))
         return yaw, float(np.clip(pitch, -c.max_pitch, c.max_pitch))
 
+    def _placements(self, feet, leg, yaw):
+        """The body placements over the support triangle of the feet other than `leg`, and
+        which of them reach all four feet (the swing foot at lift-off too); cached, since
+        every edge out of a stance and every leg order tried from it asks again."""
+        key = (feet.tobytes(), leg, round(float(yaw), 9))
+        hit = self._cache.get(key)
+        if hit is not None or key in self._cache:
+            return hit
+        c = self.cfg
+        stance = [i for i in range(4) if i != leg]
+        region = inset_triangle(feet[stance, :2], c.margin)
+        out = None
+        if region is not None:
+            yaw, pitch = self._body_orientation(feet, yaw)
+            R = _rot(np.float64(yaw), np.float64(pitch))
+            com = R[:2, :2] @ np.asarray(c.com_offset, float)
+            bxy = _BARY @ region - com                       # (M, 2): body origins
+            bz = feet[:, 2].mean() + c.body_height
+            bodies = np.column_stack([bxy, np.full(len(bxy), bz)])
+            fb = (feet[None, :, :] - bodies[:, None, :]) @ R           # (M, 4, 3)
+            ok = reachable(np.arange(4), fb, c.reach_margin, self.model).all(axis=1)
+            out = (bodies, bxy, R, pitch, ok)
+        if len(self._cache) > 20000:
+            self._cache.clear()
+        self._cache[key] = out
+        return out
+
     def support(self, feet, leg, ends, yaw):
         """For a swing of `leg` from feet[leg] to each of ends (N, 3): index of the body
         placement of _BARY that carries it (-1 where none does), the placements (M, 3), and
         the body pitch. The body stays put during the swing (a static crawl)."""
         c = self.cfg
-        stance = [i for i in range(4) if i != leg]
-        region = inset_triangle(feet[stance, :2], c.margin)
         n = len(ends)
-        if region is None:
+        placements = self._placements(feet, leg, yaw)
+        if placements is None:
             return np.full(n, -1), None, 0.0
-        yaw, pitch = self._body_orientation(feet, yaw)
-        R = _rot(np.float64(yaw), np.float64(pitch))
-        com = R[:2, :2] @ np.asarray(c.com_offset, float)
-        bxy = _BARY @ region - com                       # (M, 2): body origins
-        bz = feet[:, 2].mean() + c.body_height
-        bodies = np.column_stack([bxy, np.full(len(bxy), bz)])
-        fb = (feet[None, :, :] - bodies[:, None, :]) @ R           # (M, 4, 3)
-        ok = reachable(np.arange(4), fb, c.reach_margin, self.model).all(axis=1)
+        bodies, bxy, R, pitch, ok = placements
         if not ok.any():
             return np.full(n, -1), bodies, pitch
-        fb = (np.asarray(ends, float)[:, None, :] - bodies[None]) @ R    # (N, M, 3)
-        ok_end = reachable(leg, fb, c.reach_margin, self.model) & ok[None]
+        ends = np.asarray(ends, float)
+        # The swing foot at touchdown and at the top of its path (over the middle, clearance
+        # above the higher end), as the crawl lifts it.
+        apex = np.column_stack([0.5 * (ends[:, :2] + feet[leg, :2]),
+                                np.maximum(ends[:, 2], feet[leg, 2]) + c.clearance])
+        fb = (np.stack([ends, apex], axis=1)[:, :, None, :] - bodies[None, None]) @ R   # (N, 2, M, 3)
+        ok_end = reachable(leg, fb, c.reach_margin, self.model).all(axis=1) & ok[None]
         # The placement nearest the centroid of the feet after the step, among those that work.
         centre = (feet[:, :2].sum(axis=0) - feet[leg, :2])[None, :] + np.asarray(ends)[:, :2]
         d = np.linalg.norm(bxy[None] - 0.25 * centre[:, None], axis=-1)
@@ -350,7 +383,7 @@ class FootstepPlanner:
         it, in the first order (a rotation of the crawl's) that keeps every stance feasible:
         as few steps as the heuristic allows, found without a search. None if no order works."""
         c = self.cfg
-        d = np.hypot(*(target[:, :2] - start[:, :2]).T)
+        d = np.linalg.norm(target - start, axis=1)
         legs = [leg for leg in SWING_ORDER if d[leg] > c.target_tol]
         if not legs or d.max() > c.max_stride:
             return None if legs else []
@@ -367,10 +400,8 @@ class FootstepPlanner:
                 steps.append(PlannedStep(leg, feet, new, bodies[best[0]].copy(), yaw, pitch, 1.0))
                 feet = new
             else:
-                cost, _ = foothold_costs(self.terrain, target[order, :2], target[order[0], :2], None,
-                                         self.model.foot_radius, self._weights)
-                for st, k in zip(steps, cost):
-                    st.cost = 1.0 + c.terrain_weight * float(max(k, 0.0))
+                # One step per foot, onto footholds the target stance stands on: no terrain
+                # term, they are the same whichever way the feet get there.
                 return steps
         return None
 
@@ -418,14 +449,14 @@ class FootstepPlanner:
 
         def h(feet):
             if target is not None:
-                d = np.hypot(*(feet[:, :2] - target[:, :2]).T)
+                d = np.linalg.norm(feet - target, axis=1)
                 return float(np.ceil(np.maximum(d - c.target_tol, 0.0) / c.max_stride).sum())
             d = math.hypot(*(feet[:, :2].mean(axis=0) - goal_xy))
             return 4.0 * max(d - tol, 0.0) / c.max_stride
 
         def done(feet):
             if target is not None:
-                return bool(np.all(np.hypot(*(feet[:, :2] - target[:, :2]).T) <= c.target_tol))
+                return bool(np.all(np.linalg.norm(feet - target, axis=1) <= c.target_tol))
             return math.hypot(*(feet[:, :2].mean(axis=0) - goal_xy)) <= tol
 
         tie = 0

@@ -29,6 +29,7 @@ class GraphConfig:
     recorded_step_cost: float = 1.0
     joined: float = 0.02                # every foot this close: no planned step needed, m
     progress: float = 0.01              # a step "ends nearer the goal" by at least this, m
+    gap_successors: int = 2             # planned bridges across a gap from one node
     max_gap: float = 2.0                # sum of foot distances beyond which no edge is tried, m
     goal_gap: float = 0.8               # the goal is tried from every node this near it (same metric)
     edge_expansions: int = 400          # footstep-planner budget per edge
@@ -116,29 +117,27 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
         if p < n:
             d[p] = np.inf                                # a step does not follow itself
         dg = float(goal_distance(final, g.goal, g.tolerance))
-        near = [i for i in np.argsort(d)[:c.successors] if np.isfinite(d[i])]
-        # Beyond the paper: also the nearest steps that end nearer the goal, so that a gap
-        # wider than the spacing of the steps around it is still bridged forwards.
+        near = [int(i) for i in np.argsort(d)[:c.successors] if d[i] <= c.max_gap]
         progressing = goal_dist_final < float(goal_distance(final, g.goal, 0.0)) - c.progress
-        ahead = np.flatnonzero(progressing & np.isfinite(d))
-        ahead = ahead[np.argsort(d[ahead])[:c.successors]]
-        cand = sorted({(float(d[i]), int(i)) for i in list(near) + list(ahead)})
-        edges = []
-        # Two passes: the stances that join directly (each foot at most one stride from the
-        # target's: one planned step per foot, no search); the footstep planner's search
-        # only for the goal and, when no direct edge leads nearer the goal, the gap beyond.
-        for dist, q in cand:
-            if dist <= c.max_gap:
-                edge = _fill(g, p, q, final, edge_planner, c, search=False)
-                if edge is not None:
-                    edges.append(edge)
-        joined = {e.to for e in edges}
+        # succ(p): the n nearest, joined directly where they can be (each foot at most one
+        # stride from the target's: one planned step per foot, no search).
+        edges = [e for e in (_fill(g, p, q, final, edge_planner, c, search=False) for q in near)
+                 if e is not None]
         if not any(progressing[e.to] for e in edges):
-            for dist, q in cand:
-                if q not in joined and dist <= c.max_gap and progressing[q]:
-                    edge = _fill(g, p, q, final, edge_planner, c, search=True)
-                    if edge is not None:
-                        edges.append(edge)
+            # Beyond the paper: none of them leads nearer the goal, so also the nearest steps
+            # that do, joined directly or else by the footstep planner's search; a gap wider
+            # than the spacing of the steps around it is then still bridged forwards.
+            ahead = np.flatnonzero(progressing & (d <= c.max_gap))
+            ahead = [int(i) for i in ahead[np.argsort(d[ahead])[:c.successors]] if int(i) not in near]
+            more = [e for e in (_fill(g, p, q, final, edge_planner, c, search=False) for q in ahead)
+                    if e is not None]
+            for q in ahead if not more else ():
+                e = _fill(g, p, q, final, edge_planner, c, search=True)
+                if e is not None:
+                    more.append(e)
+                    if len(more) >= c.gap_successors:
+                        break
+            edges += more
         if dg <= c.goal_gap or p in nearest_goal:
             edge = _fill(g, p, g.GOAL, final, edge_planner, c, search=True)
             if edge is not None:

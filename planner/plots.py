@@ -69,3 +69,60 @@ def save_transfer_figure(path, library, terrain, title: str | None = None, regio
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=150)
     return path
+
+
+def plot_plan(ax, library, terrain=None, goal=None):
+    """The paper's Fig. 10: a final library on the height map. Steps with joint samples
+    with their traces (black body, coloured feet) and crosses at the feet where each
+    starts; planned steps as crosses at their footholds with their hypothetical body path
+    (dashed); the goal as a green spot with its tolerance."""
+    if terrain is not None:
+        plot_heightmap(ax, terrain, colorbar=False)
+    planned_body = []
+    for st in library.steps:
+        if st.n == 0:
+            feet = st.final_feet()
+            for leg in range(4):
+                ax.plot(feet[leg, 0], feet[leg, 1], "x", color=LEG_COLOURS[leg], ms=4, mew=1.0)
+            if st.planned_body is not None:
+                planned_body.append(st.planned_body[:2])
+            continue
+        if planned_body:
+            planned_body.append(st.start_body_pos[:2])
+            pb = np.array(planned_body)
+            ax.plot(pb[:, 0], pb[:, 1], "--", color="k", lw=0.8)
+            planned_body = []
+        body, feet = step_traces(st)
+        ax.plot(body[:, 0], body[:, 1], "-", color="k", lw=1.0)
+        for leg in range(4):
+            ax.plot(st.start_feet[leg, 0], st.start_feet[leg, 1], "x", color=LEG_COLOURS[leg], ms=4, mew=1.0)
+            if not st.stance[:, leg].all():
+                ax.plot(feet[:, leg, 0], feet[:, leg, 1], "-", color=LEG_COLOURS[leg], lw=1.0)
+    if len(planned_body) > 1:
+        pb = np.array(planned_body)
+        ax.plot(pb[:, 0], pb[:, 1], "--", color="k", lw=0.8)
+    goal = library.goal if goal is None else goal
+    if goal is not None:
+        from matplotlib.patches import Circle
+        ax.add_patch(Circle((goal[0], goal[1]), max(library.goal_tolerance, 0.01), color="#00c000", alpha=0.8))
+
+
+def save_plan_figure(path, library, terrain, title: str | None = None):
+    """Write the figure of a plan (plot_plan) to `path`."""
+    from matplotlib.figure import Figure
+
+    from common.atomic import atomic_path
+
+    xmin, xmax, ymin, ymax = terrain.extent
+    width = 12.0
+    fig = Figure(figsize=(width, max(3.0, width * (ymax - ymin) / (xmax - xmin) + 1.2)))
+    ax = fig.subplots()
+    plot_plan(ax, library, terrain)
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    rec = sum(1 for s in library.steps if s.n > 0)
+    ax.set_title(title or f"{library.name}: {rec} library steps, {len(library) - rec} planned")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=150)
+    return path

@@ -176,6 +176,77 @@ def _try_add(steps, terrain, x, y, yaw, leg) -> bool:
         return False
 
 
+def crawl_steps(planned, clearance: float = 0.035, shift_time: float = 0.3,
+                swing_time: float = 0.35) -> list:
+    """Steps with joint samples made from footstep-planner steps (planner.footsteps
+    PlannedStep, in order): the body moves to the step's placement with four feet down
+    (a minimum-jerk shift), then the swing foot travels over an arc `clearance` above the
+    higher of its two ends, at 100 Hz, joint angles by IK. They chain: each step starts
+    where the one before it ended, as a recorded walk's steps do."""
+    if not planned:
+        return []
+    steps = []
+    body_prev, att_prev = None, None
+    for p in planned:
+        quat = quat_from_rpy(0.0, p.body_pitch, p.body_yaw)
+        body = Pose(np.asarray(p.body_pos, float), quat)
+        att = np.array([p.body_pitch, p.body_yaw])
+        if body_prev is None:
+            body_prev, att_prev = body, att
+        n_shift = max(1, int(round(shift_time * SAMPLE_RATE)))
+        n_swing = max(2, int(round(swing_time * SAMPLE_RATE)))
+        a, b = p.start_feet[p.leg], p.end_feet[p.leg]
+        top = max(a[2], b[2]) + clearance
+        rows = []
+        for k in range(n_shift + n_swing):
+            feet = p.start_feet.copy()
+            if k < n_shift:
+                u = k / n_shift
+                w = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+                pitch, yaw = att_prev + w * (att - att_prev)
+                pose = Pose(body_prev.pos + w * (body.pos - body_prev.pos), quat_from_rpy(0.0, pitch, yaw))
+                down = True
+            else:
+                u = (k - n_shift) / (n_swing - 1)
+                feet[p.leg, :2] = a[:2] + u * (b[:2] - a[:2])
+                # Up to the apex over the first half, down over the second.
+                feet[p.leg, 2] = (a[2] + (top - a[2]) * np.sin(np.pi * u)) if u < 0.5 else \
+                    (b[2] + (top - b[2]) * np.sin(np.pi * u))
+                pose = body
+                down = k == n_shift + n_swing - 1
+            if down and k >= n_shift:
+                feet[p.leg] = b
+            rows.append((feet, pose, down))
+        # The planner checked reach at the ends and the top of the swing; between them a
+        # target a little past a limit is held at the limit.
+        model = load_model()
+        q = np.array([np.clip(ik_world(f, pose, check_limits=False), model.q_min, model.q_max)
+                      for f, pose, _ in rows])
+        stance = np.ones((len(rows), 4), bool)
+        stance[:, p.leg] = [d for _, _, d in rows]
+        t = np.arange(len(rows)) / SAMPLE_RATE
+        steps.append(Step(p.start_feet, body_prev.pos, body_prev.quat, ik_world(p.start_feet, body_prev), t, q,
+                          np.array([pose.pos for _, pose, _ in rows]),
+                          np.array([pose.quat for _, pose, _ in rows]), stance, origin="synthetic"))
+        body_prev, att_prev = body, att
+    return steps
+
+
+def walking_library(terrain: HeightMap, walks, name: str = "walks", tolerance: float = 0.04) -> Library:
+    """Steps of crawl walks planned by the footstep planner across `terrain`: walks are
+    (x0, y0, yaw, x1, y1), from the nominal stance at (x0, y0, yaw) to (x1, y1). A stand-in
+    for recorded demonstrations whose steps chain, as a recorded walk's do."""
+    from .footsteps import FootstepPlanner
+    from .plan import nominal_stance
+    planner = FootstepPlanner(terrain)
+    steps = []
+    for x0, y0, yaw, x1, y1 in walks:
+        plan = planner.plan(nominal_stance(terrain, x0, y0, yaw), goal=(x1, y1), tolerance=tolerance)
+        steps += crawl_steps(plan.steps)
+    return Library(steps, name=name, terrain=terrain.meta.get("spec", terrain.name), source="planner.synthetic",
+                   meta={"generator": "planner.synthetic.walking_library", "walks": [list(map(float, w)) for w in walks]})
+
+
 def moved_terrain(hm: HeightMap, dx: float = 0.0, dy: float = 0.0, angle: float = 0.0,
                   center: tuple[float, float] | None = None) -> tuple[HeightMap, Pose]:
     """The terrain turned by `angle` about `center` (default its centre), then shifted.

@@ -1,0 +1,175 @@
+"""The planner process (`python -m planner serve`) on the real LCM bus: GOAL in, PLAN and
+PLANNER_STATUS out; a second goal replaces the first; bad input fails with a reason and the
+process keeps serving."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from common.bus import Bus, now_utime
+from common.frames import Pose, quat_from_rpy
+from common.kinematics import feet_world
+from common.library import Library
+from common.model import standing_pose
+from common.terrain import HeightMap, load_terrain
+from lcmtypes import (body_pose_t, executor_status_t, goal_t, joint_state_t, library_t,
+                      planner_status_t)
+from planner.synthetic import walking_library
+from tools.goal import goal_message
+from tools.processes import spawn, stop
+
+pytestmark = pytest.mark.slow
+
+COURSE = "flat,rocks1"
+Y = 0.305
+
+
+class Robot:
+    """Publishes a standing robot's JOINT_STATE and BODY_POSE at 50 Hz, records what the
+    planner sends, and (optionally) acknowledges plans in EXECUTOR_STATUS."""
+
+    def __init__(self, url, terrain, x=0.25, y=Y, ack=True):
+        self.bus = Bus(url)
+        q = standing_pose()
+        feet = feet_world(q, Pose(np.zeros(3), quat_from_rpy(0, 0, 0)))
+        z = float(terrain.height(x, y)) - feet[:, 2].mean() + 0.0103
+        self.q, self.body = q, Pose(np.array([x, y, z]), quat_from_rpy(0, 0, 0))
+        self.plans, self.status = [], []
+        self.ack, self.acked = ack, 0
+        self.fresh = True
+        self.error = None
+        self.bus.subscribe("PLAN", library_t, lambda m, _c: self.plans.append(m))
+        self.bus.subscribe("PLANNER_STATUS", planner_status_t, lambda m, _c: self.status.append(m))
+        self.bus.start()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        try:
+            self._loop()
+        except Exception as e:              # a dead publisher must fail the test, not hang it
+            self.error = e
+            raise
+
+    def _loop(self):
+        while not self._stop.wait(0.02):
+            if self.fresh:
+                js = joint_state_t()
+                js.utime, js.q, js.qd, js.tau, js.fault = now_utime(), list(self.q), [0.0] * 12, [0.0] * 12, [0] * 12
+                bp = body_pose_t()
+                bp.utime = bp.frame_utime = now_utime()
+                bp.pos, bp.quat = list(self.body.pos), list(self.body.quat)
+                bp.vel, bp.omega, bp.valid, bp.age_frames = [0.0] * 3, [0.0] * 3, True, 0
+                self.bus.publish("JOINT_STATE", js)
+                self.bus.publish("BODY_POSE", bp)
+            if self.ack and self.plans:
+                st = executor_status_t()
+                st.plan_id = self.plans[-1].plan_id
+                self.acked = st.plan_id
+                self.bus.publish("EXECUTOR_STATUS", st)
+
+    def wait_status(self, pred, timeout=60.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for m in list(self.status):
+                if pred(m):
+                    return m
+            time.sleep(0.05)
+        raise AssertionError(f"no PLANNER_STATUS as expected (robot: {self.error!r}); last: "
+                             f"{[(m.state_name, m.reason) for m in self.status[-3:]]}")
+
+    def close(self):
+        self._stop.set()
+        self._t.join(1.0)
+        self.bus.close()
+
+
+@pytest.fixture(scope="module")
+def library_file(tmp_path_factory):
+    terrain = load_terrain(COURSE)
+    lib = walking_library(terrain, [(0.25, Y, 0.0, 1.0, Y)], name="walk")
+    lib.terrain = COURSE
+    return lib.save(tmp_path_factory.mktemp("lib") / "walk.npz")
+
+
+def start_planner(lcm_url, tmp_path, terrain, *extra):
+    return spawn(["-m", "planner", "serve", "--terrain", terrain, *extra], lcm_url, tmp_path / "planner.log")
+
+
+def test_goal_to_plan_over_lcm_and_a_second_goal_replaces_the_first(lcm_url, tmp_path, library_file):
+    terrain = load_terrain(COURSE)
+    proc = start_planner(lcm_url, tmp_path, COURSE, "--library", str(library_file))
+    robot = Robot(lcm_url, terrain)
+    try:
+        robot.wait_status(lambda m: m.state == planner_status_t.STATE_IDLE, 30)
+        t0 = time.monotonic()
+        robot.bus.publish("GOAL", goal_message(0.9, Y, 0.05))
+        done = robot.wait_status(lambda m: m.state == planner_status_t.STATE_DONE and abs(m.goal[0] - 0.9) < 1e-9)
+        answer_s = time.monotonic() - t0
+        assert answer_s < 20.0, f"planning took {answer_s:.1f} s"
+        assert done.library_steps > 0 and done.steps == done.library_steps + done.planned_steps
+        end = time.monotonic() + 10
+        while not any(p.plan_id == done.plan_id for p in robot.plans) and time.monotonic() < end:
+            time.sleep(0.05)
+        plan = Library.from_lcm(next(p for p in robot.plans if p.plan_id == done.plan_id))
+        assert len(plan) == done.steps
+        assert np.hypot(*(plan.steps[-1].final_feet()[:, :2].mean(axis=0) - (0.9, Y))) <= 0.05 + 1e-6
+        # Acknowledged: the planner stops sending it.
+        acked = robot.wait_status(lambda m: m.plan_id == done.plan_id and m.plan_acked, 10)
+        time.sleep(1.5)
+        assert robot.status[-1].plan_sends == acked.plan_sends
+        # A second goal replaces the first.
+        robot.bus.publish("GOAL", goal_message(0.6, Y, 0.05))
+        second = robot.wait_status(lambda m: m.state == planner_status_t.STATE_DONE and abs(m.goal[0] - 0.6) < 1e-9)
+        assert second.plan_id != done.plan_id
+        assert proc.poll() is None
+    finally:
+        robot.close()
+        stop(proc)
+
+
+def test_bad_input_fails_with_a_reason_and_the_planner_keeps_serving(lcm_url, tmp_path, library_file):
+    # A wall 0.3 m high across the course at x = 0.8: nothing crosses it.
+    t = load_terrain(COURSE)
+    z = t.z.copy()
+    z[:, (t.x > 0.78) & (t.x < 0.84)] = 0.3
+    walled = HeightMap(t.x, t.y, z, name="walled")
+    path = walled.save(tmp_path / "walled.npz")
+    proc = start_planner(lcm_url, tmp_path, str(path))
+    robot = Robot(lcm_url, walled, ack=False)
+    cases = [
+        (goal_message(5.0, Y), "off the map"),
+        (goal_message(1.1, Y), "no path to the goal"),
+    ]
+    bad = goal_t()
+    bad.utime, bad.pos, bad.yaw, bad.tolerance = now_utime(), [float("nan"), 0.3, 0.0], 0.0, 0.05
+    cases.append((bad, "GOAL.pos[0] = nan is not finite"))
+    try:
+        robot.wait_status(lambda m: m.state == planner_status_t.STATE_IDLE, 30)
+        for msg, why in cases:
+            n = len(robot.status)
+            robot.bus.publish("GOAL", msg)
+            m = robot.wait_status(lambda m: m.state == planner_status_t.STATE_FAILED and why in m.reason
+                                  and robot.status.index(m) >= n, 60)
+            assert m.reason
+        assert robot.status[-1].bad_goals == 1 and "nan" in robot.status[-1].last_bad_goal
+        # No fresh state: no start stance.
+        robot.fresh = False
+        time.sleep(0.8)
+        robot.bus.publish("GOAL", goal_message(0.5, Y))
+        robot.wait_status(lambda m: m.state == planner_status_t.STATE_FAILED and "no start stance" in m.reason, 20)
+        # ... and it still plans once the state is back.
+        robot.fresh = True
+        time.sleep(0.3)
+        robot.bus.publish("GOAL", goal_message(0.6, Y))
+        robot.wait_status(lambda m: m.state == planner_status_t.STATE_DONE and abs(m.goal[0] - 0.6) < 1e-9, 60)
+        assert not robot.plans or all(p.plan_id == robot.status[-1].plan_id for p in robot.plans)
+        assert proc.poll() is None
+    finally:
+        robot.close()
+        stop(proc)
