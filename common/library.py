@@ -7,8 +7,9 @@ the stance configuration (which feet are on the ground) at each sample. Its orig
 where it came from: recorded (teleoperation), synthetic (made from the robot model),
 planned (footstep planner) or transferred (from step k of library L, with the match score).
 
-File format (docs/formats.md): one .npz per library, arrays of all steps concatenated with
-offsets, written atomically; `Library.to_lcm()` is the PLAN message.
+File format (docs/formats.md, version 2; version 1 is still read): one .npz per library,
+arrays of all steps concatenated with offsets, written atomically, with each step's height
+feature when it was computed; `Library.to_lcm()` is the PLAN message (without features).
 """
 
 from __future__ import annotations
@@ -25,7 +26,9 @@ from .errors import LibraryError
 from .frames import Pose, quat_normalize
 
 FORMAT = "trajlib-library"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions this code reads: 1 lacks the stored height features (docs/formats.md).
+READ_VERSIONS = (1, 2)
 SAMPLE_RATE = 100.0
 #: Valid values of Step.origin (docs/formats.md).
 ORIGINS = ("recorded", "synthetic", "planned", "transferred")
@@ -51,6 +54,11 @@ class Step:
     # whose final feet come from the forward kinematics of their last sample.
     end_feet: np.ndarray | None = None
     planned_body: np.ndarray | None = None
+    # The height feature of section V at the step's start (planner/features.py): the zero-mean
+    # profile on the library's feature grid and the mean height it was taken from. Stored so
+    # that transfer needs no source terrain; None when it was not computed.
+    feature: np.ndarray | None = None
+    feature_mean: float = float("nan")
 
     def __post_init__(self):
         self.start_feet = np.asarray(self.start_feet, float).reshape(4, 3)
@@ -73,6 +81,11 @@ class Step:
             self.planned_body = np.asarray(self.planned_body, float).reshape(4)
             if not np.all(np.isfinite(self.planned_body)):
                 raise LibraryError("step field planned_body has NaN or infinite values")
+        if self.feature is not None:
+            self.feature = np.asarray(self.feature, float).reshape(-1)
+            self.feature_mean = float(self.feature_mean)
+            if not (np.all(np.isfinite(self.feature)) and np.isfinite(self.feature_mean)):
+                raise LibraryError("step field feature (or feature_mean) has NaN or infinite values")
         if self.n == 0 and self.end_feet is None and self.origin == "planned":
             raise LibraryError("a planned step without joint samples needs its footholds (end_feet)")
         for name in ("start_feet", "start_body_pos", "start_body_quat", "start_q", "t", "q",
@@ -102,7 +115,10 @@ class Step:
         return feet_world(self.q[-1], Pose(self.body_pos[-1], quat_normalize(self.body_quat[-1])))
 
     def transformed(self, T: Pose, **changes) -> "Step":
-        """The same step moved rigidly by T (world -> world); joint angles are unchanged."""
+        """The same step moved rigidly by T (world -> world); joint angles are unchanged.
+        Its stored height feature is dropped: it described the terrain where it was."""
+        changes.setdefault("feature", None)
+        changes.setdefault("feature_mean", float("nan"))
         def q_apply(qs):
             from .frames import quat_multiply
             return quat_normalize(quat_multiply(T.quat, qs))
@@ -135,6 +151,9 @@ class Library:
     plan_id: int = 0                    # set by the planner for each plan it publishes
     goal: np.ndarray | None = None      # a plan's goal (x, y, z), world frame
     goal_tolerance: float = 0.0
+    # How the steps' stored features were made: {"grid": {nx, ny, spacing}, "basis": {...}}
+    # (planner.features.attach_features); None when no step carries one.
+    feature_info: dict | None = None
 
     def __len__(self):
         return len(self.steps)
@@ -165,7 +184,7 @@ class Library:
                   "terrain": self.terrain, "source": self.source, "meta": self.meta,
                   "nsteps": len(steps), "sample_rate": SAMPLE_RATE, "plan_id": int(self.plan_id),
                   "goal": None if self.goal is None else [float(v) for v in self.goal],
-                  "goal_tolerance": float(self.goal_tolerance)}
+                  "goal_tolerance": float(self.goal_tolerance), "feature": self.feature_info}
         nan = np.full((4, 3), np.nan)
         arrays = dict(
             header=np.array(json.dumps(header)),
@@ -184,6 +203,18 @@ class Library:
             planned_body=np.array([np.full(4, np.nan) if s.planned_body is None else s.planned_body
                                    for s in steps]).reshape(-1, 4),
         )
+        sizes = {len(s.feature) for s in steps if s.feature is not None}
+        if len(sizes) > 1:
+            raise LibraryError(f"{path}: steps carry features of different lengths {sorted(sizes)}")
+        if sizes:
+            if self.feature_info is None:
+                raise LibraryError(f"{path}: steps carry height features but the library has no "
+                                   f"feature_info (grid and basis); use planner.features.attach_features")
+            size = sizes.pop()
+            arrays["feature"] = np.array([np.full(size, np.nan) if s.feature is None else s.feature
+                                          for s in steps]).reshape(-1, size)
+            arrays["feature_mean"] = np.array([s.feature_mean if s.feature is not None else np.nan
+                                               for s in steps], dtype=float)
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 np.savez_compressed(f, **arrays)
@@ -207,9 +238,9 @@ class Library:
             raise LibraryError(f"{path}: header is not JSON: {e}") from None
         if header.get("format") != FORMAT:
             raise LibraryError(f"{path}: format {header.get('format')!r}, expected {FORMAT!r}")
-        if header.get("version") != FORMAT_VERSION:
+        if header.get("version") not in READ_VERSIONS:
             raise LibraryError(f"{path}: library format version {header.get('version')}, this trajlib "
-                               f"reads version {FORMAT_VERSION}")
+                               f"reads versions {', '.join(map(str, READ_VERSIONS))}")
         need = ("offsets", "start_feet", "start_body_pos", "start_body_quat", "start_q", "t", "q",
                 "body_pos", "body_quat", "stance", "origin", "source_library", "source_step", "match_score")
         missing = [k for k in need if k not in data]
@@ -223,6 +254,15 @@ class Library:
         # Written by earlier versions without them: no step carries footholds of its own.
         end_feet = data.get("end_feet", np.full((nsteps, 4, 3), np.nan))
         planned_body = data.get("planned_body", np.full((nsteps, 4), np.nan))
+        feature, feature_mean = data.get("feature"), data.get("feature_mean")
+        if feature is not None and (feature.ndim != 2 or len(feature) != nsteps or feature_mean is None
+                                    or feature_mean.shape != (nsteps,)):
+            raise LibraryError(f"{path}: feature arrays do not match {nsteps} steps")
+        if feature is not None:
+            g = (header.get("feature") or {}).get("grid") or {}
+            if int(g.get("nx", 0)) * int(g.get("ny", 0)) != feature.shape[1]:
+                raise LibraryError(f"{path}: stored features of {feature.shape[1]} values, but the header's "
+                                   f"feature grid is {g or 'missing'}")
         try:
             for k in range(nsteps):
                 a, b = off[k], off[k + 1]
@@ -233,14 +273,16 @@ class Library:
                     str(data["source_library"][k]), int(data["source_step"][k]),
                     float(data["match_score"][k]),
                     None if np.isnan(end_feet[k]).all() else end_feet[k],
-                    None if np.isnan(planned_body[k]).all() else planned_body[k]))
+                    None if np.isnan(planned_body[k]).all() else planned_body[k],
+                    None if feature is None or np.isnan(feature[k]).all() else feature[k],
+                    float("nan") if feature is None else float(feature_mean[k])))
         except (IndexError, ValueError, LibraryError) as e:
             raise LibraryError(f"{path}: step {len(steps)} is inconsistent: {e}") from None
         goal = header.get("goal")
         return Library(steps, header.get("name", ""), header.get("terrain", ""),
                        header.get("source", ""), header.get("meta", {}), int(header.get("plan_id", 0)),
                        None if goal is None else np.asarray(goal, float),
-                       float(header.get("goal_tolerance", 0.0)))
+                       float(header.get("goal_tolerance", 0.0)), header.get("feature"))
 
     # ------------------------------------------------------------ LCM (PLAN)
 

@@ -1,7 +1,7 @@
 """`trajlib executor` / `python -m executor`: the 100 Hz executor process.
 
 A thin shell around executor.core.ExecutorCore: it subscribes to JOINT_STATE, BODY_POSE,
-TELEOP, ESTOP and EXECUTOR_COMMAND, runs one core tick every 10 ms on absolute deadlines
+TELEOP, ESTOP, EXECUTOR_COMMAND and PLAN (the library to play back), runs one core tick every 10 ms on absolute deadlines
 (common.rate.RateLoop), publishes JOINT_COMMAND and EXECUTOR_TICK (the stance annotation) each
 tick and EXECUTOR_STATUS at 20 Hz.
 Every message goes to executor.inputs.Inputs with its arrival time on the monotonic clock;
@@ -27,7 +27,7 @@ from common.errors import TrajlibError
 from common.rate import RateLoop, add_rt_priority_option, set_realtime
 from common.logs import setup_logging
 from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_t,
-                      joint_state_t, teleop_t)
+                      joint_state_t, library_t, teleop_t)
 
 from .core import MODE_NAMES, ExecutorConfig, ExecutorCore, TickInput, warm_up
 from .inputs import Inputs
@@ -36,7 +36,7 @@ from .safety import JointCommand
 log = logging.getLogger("executor")
 
 SUBSCRIPTIONS = {"JOINT_STATE": joint_state_t, "BODY_POSE": body_pose_t, "TELEOP": teleop_t,
-                 "ESTOP": estop_t, "EXECUTOR_COMMAND": executor_command_t}
+                 "ESTOP": estop_t, "EXECUTOR_COMMAND": executor_command_t, "PLAN": library_t}
 ERROR_LOG_INTERVAL = 5.0          # s between warnings of repeated tick errors or safety notes
 
 
@@ -56,7 +56,9 @@ def parse_args(argv):
         description="The 100 Hz executor: stands the robot up, walks it under teleoperation "
                     "(a statically stable crawl with footholds chosen on the terrain map) and "
                     f"keeps it safe (stale state: hold, then damp; ESTOP; tilt beyond {safety.max_tilt:g} rad). "
-                    "Reads JOINT_STATE, BODY_POSE, TELEOP, ESTOP, EXECUTOR_COMMAND (each message's "
+                    "With EXECUTOR_COMMAND 'play' it walks the newest PLAN library (nearest-step "
+                    "policy, spline transitions, the per-foot integral controller; planned steps by the crawl). "
+                    "Reads JOINT_STATE, BODY_POSE, TELEOP, ESTOP, EXECUTOR_COMMAND, PLAN (each message's "
                     "values checked; bad ones are counted in EXECUTOR_STATUS and never acted on); "
                     f"publishes JOINT_COMMAND and EXECUTOR_TICK ({shell.rate:g} Hz) and EXECUTOR_STATUS "
                     f"({shell.status_rate:g} Hz). "
@@ -149,6 +151,7 @@ class Shell:
         m.bad_estop, m.bad_command = bad["ESTOP"], bad["EXECUTOR_COMMAND"]
         m.last_bad_message = self.inputs.last_bad
         m.tick_errors, m.last_tick_error = self.core.tick_errors, self.core.last_tick_error
+        m.plan_id = self.core.plan_id
         self.bus.publish("EXECUTOR_STATUS", m)
 
     def run(self) -> int:

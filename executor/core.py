@@ -6,10 +6,11 @@ zeroed (limp) command; the safety layer runs before and after the controller.
 
 Modes (lcmtypes.executor_status_t.MODE_*), one state object each after Cheetah-Software's
 FSM_State: limp, stand (rise by cubic splines to the standing pose, then hold the feet where
-they are), walk (teleoperation or a footstep plan through the crawl), playback (the place
-for library playback: the nearest-step policy arrives with the planner), hold (state went
-stale: keep the last set-points), damp, e-stop (latched until reset). A tick that raises
-returns damping with the reason instead of raising out of the loop.
+they are), walk (teleoperation or a footstep plan through the crawl), playback (a PLAN
+library walked step by step: the nearest-step policy, cubic-spline transitions, the recorded
+set-points with the paper's per-foot integral controller, planned steps by the crawl), hold
+(state went stale: keep the last set-points), damp, e-stop (latched until reset). A tick
+that raises returns damping with the reason instead of raising out of the loop.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from common.model import load_model, standing_pose
 from lcmtypes import executor_status_t, joint_command_t
 
 from .gait import CrawlGait, GaitConfig
+from .playback import IntegralController, PlaybackConfig, Transition, pose_error, sample_at
+from .policy import NearestStepPolicy
 from .statics import gravity_torques
 from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action
 from .spline import CubicSpline
@@ -46,10 +49,13 @@ class ExecutorConfig:
     # the step planning overflows.
     teleop_max_speed: float = 0.5        # m/s, vx and vy
     teleop_max_yaw_rate: float = 1.0     # rad/s
-    body_ki: float = 1.5                 # integral correction of the body pose, 1/s
+    # The crawl's integral correction of the body pose (walking and planned steps); playback
+    # of recorded steps uses the paper's per-foot integrators instead (PlaybackConfig).
+    body_ki: float = 1.5                 # 1/s
     body_i_max: float = 0.02             # m (and rad for roll/pitch)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     gait: GaitConfig = field(default_factory=GaitConfig)
+    playback: PlaybackConfig = field(default_factory=PlaybackConfig)
 
 
 @dataclass
@@ -65,7 +71,8 @@ class TickInput:
     teleop_age: float = np.inf
     estop: bool = False
     estop_reason: str = ""
-    request: str | None = None            # "stand", "walk", "limp", "reset"
+    request: str | None = None            # "stand", "walk", "play", "limp", "reset"
+    plan: object | None = None            # the newest good PLAN (common.library.Library)
 
 
 @dataclass
@@ -142,6 +149,8 @@ class StandState(ModeState):
             c.holding = False
             c.spline = CubicSpline.with_speed(inp.q, standing_pose(), c.cfg.stand_speed)
             c.spline_t0 = inp.t
+        elif prev == M.MODE_PLAYBACK:                # up, somewhere on the course: hold it there
+            c.begin_hold_feet(inp)
 
     walk_ready = False               # this tick held the feet (the rise ended before it)
 
@@ -161,6 +170,8 @@ class StandState(ModeState):
 
     def check_transition(self, inp):
         c = self.core
+        if self.walk_ready and c.play_requested and c.plan is not None and len(c.plan):
+            return M.MODE_PLAYBACK, f"playing plan {c.plan.plan_id} ({len(c.plan)} steps)"
         if self.walk_ready and (np.any(np.abs(c.velocity) > 1e-4) or c.gait.queue):
             return M.MODE_WALK, "walking"
         return None
@@ -186,12 +197,188 @@ class WalkState(ModeState):
 
 
 class PlaybackState(ModeState):
-    """Library playback (nearest-step policy, integral controller) plugs in here."""
+    """A library walked step by step (the paper's section IV).
+
+    Phases: choose (all four feet down: the nearest step not taken yet, by the summed
+    distance of its start feet to the measured ones), transition (every joint along a cubic
+    spline to the step's first set-points), action (the recorded set-points at 100 Hz
+    through the per-foot integral controller, feed-forward torques for the recorded stance),
+    crawl (a planned step: its foothold goes to the crawl, which moves the robot), and then
+    choose again. It ends at the plan's goal, when no step is left within reach, on a step
+    that ends too far from its recorded end, or after the step under way when `stand` is
+    asked for; the reason goes into EXECUTOR_STATUS and the robot stands where it is."""
 
     mode = M.MODE_PLAYBACK
 
+    def __init__(self, core):
+        super().__init__(core)
+        self.cfg = core.cfg.playback
+        self.integral = IntegralController(self.cfg, core.model)
+        self.library = None
+        self.policy = None
+        self.index = -1                  # the library step being walked
+        self.phase = "choose"
+        self.t = 0.0                     # s into the phase (advances only while playing)
+        self.transition = None
+        self.body_d = None               # the desired body pose of the latest tick
+        self.q_play = None               # ... and its played-back angles
+        self.stance = np.ones(4, bool)
+        self.crawl_from = 0              # the crawl's step count when a planned step began
+        self.played = 0                  # recorded steps played (planned ones: the crawl counts)
+        self.stop_requested = False
+        self.exit = None                 # (mode, reason) once playback is over
+        self.goal_reached = False
+
+    # ---------------------------------------------------------------- FSM
+
+    def on_enter(self, inp, prev):
+        if prev == M.MODE_HOLD and self.exit is None:
+            return                       # state was stale briefly: go on where it stopped
+        self._adopt(self.core.plan)
+        self.integral.reset()
+        self.stop_requested, self.exit, self.goal_reached = False, None, False
+        self.body_d = None
+        self.phase, self.t = "choose", 0.0
+
+    def run(self, inp, dt):
+        self.t += dt
+        if self.phase == "transition" and self.transition.done(self.t):
+            if self.stop_requested:
+                self._finish(M.MODE_STAND, f"stopped before step {self.index} (stand requested)")
+            else:
+                self.phase, self.t = "action", self.t - self.transition.duration
+        step = self.library[self.index] if self.index >= 0 else None
+        if self.phase == "action" and self.t > step.duration + 1e-9:
+            self._step_done(inp, step)
+        if self.phase == "crawl" and self.core.gait.idle and self.core.gait.steps_done > self.crawl_from:
+            self._step_done(inp, step)
+        if self.phase == "choose":
+            if self.stop_requested:
+                self._finish(M.MODE_STAND, "stopped after the step under way (stand requested)")
+            else:
+                self._choose(inp)
+        if self.phase == "crawl":
+            return self._crawl(inp, dt)
+        if self.phase == "transition":
+            q, body_d = self.transition(self.t)
+            return self._play(inp, q, body_d, np.ones(4, bool), dt)
+        if self.phase == "action":
+            q, body_d, stance = sample_at(self.library[self.index], self.t)
+            return self._play(inp, q, body_d, stance, dt)
+        # Over: this tick holds the last played angles; the stand mode takes over next tick.
+        if self.q_play is None:
+            return self._hold(inp)
+        return self._play(inp, self.q_play, self.body_d, np.ones(4, bool), 0.0)
+
     def check_transition(self, inp):
-        return M.MODE_STAND, "no library loaded"
+        return self.exit
+
+    # ---------------------------------------------------------------- phases
+
+    def _adopt(self, library):
+        self.library = library
+        self.policy = NearestStepPolicy(library.start_feet()) if library is not None else None
+        self.index = -1
+
+    def _choose(self, inp):
+        c = self.core
+        if c.plan is not self.library:                   # a newer plan: from here on, that one
+            self._adopt(c.plan)
+        feet = feet_world(inp.q, inp.body, c.model)
+        choice = self.policy.choose(feet)
+        if choice.index < 0:
+            self._finish(M.MODE_STAND, f"library done: all {len(self.library)} steps walked")
+            return
+        if choice.distance > self.cfg.max_start_distance:
+            self._finish(M.MODE_STAND, f"stopped: the nearest step ({choice.index}) starts "
+                         f"{choice.distance:.3f} m from the feet (summed over four feet; bound "
+                         f"{self.cfg.max_start_distance:g} m)")
+            return
+        self.policy.mark_done(choice.index)
+        self.index = choice.index
+        step = self.library[self.index]
+        self.t = 0.0
+        if step.n == 0:
+            self._begin_crawl(inp, step)
+            return
+        q_now = c.last_pd.q_des if c.last_pd is not None else inp.q
+        body_from = self.body_d if self.body_d is not None else inp.body
+        body_to = Pose(step.start_body_pos, step.start_body_quat)
+        # To the first set-point of the action (the start state's angles are measured ones,
+        # which differ from the set-points by the PD's sag under the weight).
+        self.transition = Transition(self.cfg, self.integral.uncorrected(q_now), step.q[0], inp.body,
+                                     body_from, body_to)
+        self.phase = "transition"
+
+    def _begin_crawl(self, inp, step):
+        """A planned step: its swing foot's foothold to the crawl, from the measured stance."""
+        c = self.core
+        leg = int(np.argmax(np.linalg.norm(step.end_feet - step.start_feet, axis=1)))
+        c.start_crawl(inp)
+        c.gait.add_footholds([(leg, step.end_feet[leg])])
+        self.crawl_from = c.gait.steps_done
+        # The integrators hold offsets from recorded feet; a planned step re-bases the stance.
+        self.integral.reset()
+        self.body_d, self.q_play = None, None
+        self.phase = "crawl"
+
+    def _crawl(self, inp, dt):
+        c = self.core
+        c.gait_clock += dt
+        c.gait.set_velocity(0.0, 0.0, 0.0)
+        cmd, out = c.gait_command(inp, dt)
+        self.stance = out.stance
+        return Control(cmd, out.stance, out.body, out.feet)
+
+    def _step_done(self, inp, step):
+        """The step under way ended with four feet down: check it, then choose the next."""
+        c = self.core
+        if step.n:
+            self.played += 1
+            end = Pose(step.body_pos[-1], step.body_quat[-1])
+            err, _, tilt = pose_error(inp.body, end)
+            if err > self.cfg.abort_error or tilt > self.cfg.abort_tilt:
+                self._finish(M.MODE_STAND, f"aborted after step {self.index}: body {err:.3f} m and "
+                             f"{tilt:.2f} rad tilt from its recorded end (bounds {self.cfg.abort_error:g} m, "
+                             f"{self.cfg.abort_tilt:g} rad)")
+                return
+        lib = self.library
+        if lib.goal is not None and self.index == len(lib) - 1:
+            d = float(np.hypot(*(inp.body.pos[:2] - np.asarray(lib.goal, float)[:2])))
+            if d <= lib.goal_tolerance:
+                self.goal_reached = True
+                self._finish(M.MODE_STAND, f"goal reached: plan {lib.plan_id}, body {d:.3f} m from the goal")
+            else:
+                self._finish(M.MODE_STAND, f"plan {lib.plan_id} ended {d:.3f} m from the goal "
+                             f"(tolerance {lib.goal_tolerance:g} m)")
+            return
+        self.phase, self.t = "choose", 0.0
+        c.reason = f"playing plan {lib.plan_id}: step {self.index} done"
+
+    def _finish(self, mode, reason):
+        self.exit = (mode, reason)
+        self.phase = "over"
+        self.core.play_requested = False
+
+    # ---------------------------------------------------------------- commands
+
+    def _play(self, inp, q_play, body_d, stance, dt):
+        """The played-back angles through the integral controller, with the weight carried."""
+        c = self.core
+        self.integral.update(inp.q, inp.body, body_d, stance, dt)
+        cmd = c.pd(self.integral.command(q_play))
+        if c.cfg.gravity_ff:
+            cmd.tau_ff = gravity_torques(inp.q, inp.body, stance, c.model)
+        self.q_play, self.body_d, self.stance = q_play, body_d, np.asarray(stance, bool)
+        return Control(cmd, self.stance.copy(), body_d)
+
+    def _hold(self, inp):
+        c = self.core
+        last = c.last_pd
+        cmd = c.pd(inp.q if last is None else last.q_des)
+        if last is not None:
+            cmd.tau_ff = last.tau_ff.copy()
+        return Control(cmd)
 
 
 class HoldState(ModeState):
@@ -247,6 +434,8 @@ class ExecutorCore:
         self.last_pd = None              # last PD command, for hold
         self.resume = None               # mode to go back to after a hold
         self.gait_clock = 0.0            # advances only while the gait may move
+        self.plan = None                 # the newest good PLAN (Library) the inputs handed over
+        self.play_requested = False      # `play` asked for: play the plan once standing
         self._last_t = None
         self._estop_latched = False
         self._autostand_blocked = False
@@ -266,6 +455,8 @@ class ExecutorCore:
     # -------------------------------------------------------- helpers for the states
 
     def change(self, mode: int, inp: TickInput, reason: str | None = None) -> None:
+        if mode in (M.MODE_LIMP, M.MODE_DAMP, M.MODE_ESTOP):
+            self.play_requested = False          # playing again takes a new `play`
         if mode != self.mode:
             prev = self.mode
             self.state.on_exit(inp)
@@ -276,11 +467,25 @@ class ExecutorCore:
 
     def begin_hold_feet(self, inp: TickInput):
         """Standing done: hold the feet where they are now, body over them (walk-ready)."""
+        self.start_crawl(inp)
+        self.holding = True
+        self.reason = "standing"
+
+    def start_crawl(self, inp: TickInput):
+        """The crawl starts from the measured stance, its body-pose integral from zero."""
         feet = feet_world(inp.q, inp.body, self.model)
         self.gait.start(feet, inp.body, self.gait_clock)
-        self.holding = True
         self._integral[:] = 0.0
-        self.reason = "standing"
+
+    @property
+    def plan_id(self) -> int:
+        """The newest good plan held (EXECUTOR_STATUS.plan_id), 0 if none."""
+        return 0 if self.plan is None else int(self.plan.plan_id)
+
+    @property
+    def footsteps(self) -> int:
+        """Footsteps completed: the crawl's and the recorded ones played back."""
+        return self.gait.steps_done + self.states[M.MODE_PLAYBACK].played
 
     def pd(self, q_des, qd_des=None) -> JointCommand:
         c = JointCommand.zero()
@@ -333,6 +538,8 @@ class ExecutorCore:
     def _step(self, inp: TickInput) -> TickOutput:
         dt = 0.0 if self._last_t is None else max(0.0, inp.t - self._last_t)
         self._last_t = inp.t
+        if inp.plan is not None and inp.plan is not self.plan:
+            self.plan = inp.plan             # playback switches to it at its next step
         self._requests(inp)
         verdict = pre_check(self.cfg.safety, inp.joint_age, inp.pose_age, inp.pose_valid,
                             None if inp.body is None else inp.body.quat, self._estop_latched,
@@ -345,11 +552,12 @@ class ExecutorCore:
         else:
             self._fresh(inp)
         self.velocity = self._teleop_velocity(inp)
-        control = self.state.run(inp, dt)
-        nxt = self.state.check_transition(inp)
+        ran = self.state
+        control = ran.run(inp, dt)
+        nxt = ran.check_transition(inp)
         if nxt is not None:
             self.change(nxt[0], inp, nxt[1])
-        return self._finish(control)
+        return self._finish(control, ran)
 
     def _requests(self, inp: TickInput) -> None:
         if inp.request == "reset" and not inp.estop:
@@ -395,18 +603,27 @@ class ExecutorCore:
         if inp.request == "limp":
             self.change(M.MODE_LIMP, inp, "limp requested")
             return
-        if inp.request in ("stand", "walk"):
+        if inp.request in ("stand", "walk", "play"):
             self._autostand_blocked = False
+        if inp.request == "play":
+            self.play_requested = True
+        elif inp.request == "stand":
+            self.play_requested = False
+            if self.mode == M.MODE_PLAYBACK:
+                self.state.stop_requested = True       # after the step under way
         if self.mode == M.MODE_LIMP and (self.cfg.autostand and not self._autostand_blocked
-                                         or inp.request in ("stand", "walk")):
+                                         or inp.request in ("stand", "walk", "play")):
             self.change(M.MODE_STAND, inp, "rising to the standing pose")
 
-    def _finish(self, control: Control) -> TickOutput:
+    def _finish(self, control: Control, ran: ModeState) -> TickOutput:
         cmd, note = post_check(self.cfg.safety, control.command)
         if cmd.mode == joint_command_t.MODE_PD and self.mode != M.MODE_HOLD:
             self.last_pd = cmd
-        return TickOutput(cmd, self.mode, self.reason, self.gait.steps_done, control.stance,
-                          control.body_target, control.feet_target, note)
+        out = TickOutput(cmd, self.mode, self.reason, self.footsteps, control.stance,
+                         control.body_target, control.feet_target, note)
+        if isinstance(ran, PlaybackState) and ran.library is not None:
+            out.plan_id, out.plan_step = int(ran.library.plan_id), ran.index
+        return out
 
     def fail(self, reason: str) -> TickOutput:
         """A tick that could not run (it raised, or its input could not be built): damp, with
@@ -417,8 +634,9 @@ class ExecutorCore:
         self.mode, self.reason = M.MODE_DAMP, reason
         self.last_pd, self.resume, self.holding = None, None, False
         self._integral[:] = 0.0
+        self.play_requested = False
         return TickOutput(JointCommand.damping(self.cfg.safety.damp_kd), self.mode, self.reason,
-                          self.gait.steps_done, np.ones(4, bool), error=reason)
+                          self.footsteps, np.ones(4, bool), error=reason)
 
 
 def warm_up(config: ExecutorConfig, terrain=None, ticks: int = 60) -> "ExecutorCore":

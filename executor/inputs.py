@@ -9,7 +9,9 @@ hand the core the same input for the same messages.
 Every message is checked by its validator (common/validate.py) first. A bad one is never
 acted on: it is dropped as if it had not arrived (state then goes stale and the safety net
 holds, then damps), counted per channel, and logged once per channel every few seconds.
-An ESTOP that asks to stop stops even when its other fields are bad.
+An ESTOP that asks to stop stops even when its other fields are bad. A good PLAN is turned
+into a Library here, on the receiving thread, not in a tick; the newest one is handed to
+every tick.
 """
 
 from __future__ import annotations
@@ -21,9 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.errors import LibraryError
 from common.frames import Pose, quat_normalize
+from common.library import Library
 from common.validate import (validate_body_pose, validate_estop, validate_executor_command,
-                             validate_joint_state, validate_teleop)
+                             validate_joint_state, validate_library, validate_teleop)
 from lcmtypes import joint_state_t
 
 from .core import TickInput
@@ -39,6 +43,7 @@ VALIDATORS = {
     "TELEOP": validate_teleop,
     "ESTOP": validate_estop,
     "EXECUTOR_COMMAND": validate_executor_command,
+    "PLAN": validate_library,
 }
 CHANNELS = tuple(VALIDATORS)
 BAD_LOG_INTERVAL = 5.0           # s between warnings about one channel's bad messages
@@ -52,10 +57,11 @@ class Received:
 
 def build_tick_input(t: float, joint_state: Received | None = None, body_pose: Received | None = None,
                      teleop: Received | None = None, estop: tuple[bool, str] = (False, ""),
-                     request: str | None = None) -> TickInput:
+                     request: str | None = None, plan: Library | None = None) -> TickInput:
     """The core's input at time t from the latest JOINT_STATE, BODY_POSE and TELEOP (each
-    with its arrival time), the e-stop state and the pending EXECUTOR_COMMAND."""
-    inp = TickInput(t=t)
+    with its arrival time), the e-stop state, the pending EXECUTOR_COMMAND and the newest
+    PLAN (as a Library)."""
+    inp = TickInput(t=t, plan=plan)
     if joint_state is not None:
         m = joint_state.msg
         inp.q, inp.qd = np.array(m.q, float), np.array(m.qd, float)
@@ -90,6 +96,7 @@ class Inputs:
         self._latest: dict[str, Received] = {}
         self._estop = (False, "")
         self._requests: list[str] = []
+        self._plan: Library | None = None
         self.received: Counter = Counter()
         self.bad: Counter = Counter()         # per channel
         self.last_bad = ""
@@ -102,6 +109,12 @@ class Inputs:
     def receive(self, channel: str, msg, t: float) -> str | None:
         """A decoded message on `channel` arrived at t; the reason it was refused, or None."""
         why = VALIDATORS[channel](msg, channel)
+        plan = None
+        if why is None and channel == "PLAN":
+            try:
+                plan = Library.from_lcm(msg)         # outside the lock: it takes milliseconds
+            except (LibraryError, ValueError) as e:
+                why = f"{channel} is not a usable library: {e}"
         with self._lock:
             self.received[channel] += 1
             if why is not None:
@@ -110,6 +123,8 @@ class Inputs:
                 self._on_estop(msg, why)
             elif why is None and channel == "EXECUTOR_COMMAND":
                 self._requests.append(msg.command)
+            elif why is None and channel == "PLAN":
+                self._plan = plan
             elif why is None:
                 self._latest[channel] = Received(msg, t)
         return why
@@ -134,4 +149,10 @@ class Inputs:
         with self._lock:
             request = self._requests.pop(0) if self._requests else None
             return build_tick_input(t, self._latest.get("JOINT_STATE"), self._latest.get("BODY_POSE"),
-                                    self._latest.get("TELEOP"), self._estop, request)
+                                    self._latest.get("TELEOP"), self._estop, request, self._plan)
+
+    @property
+    def plan(self) -> Library | None:
+        """The newest good PLAN received, None before the first."""
+        with self._lock:
+            return self._plan

@@ -132,6 +132,54 @@ def check_map(hm: HeightMap, grid: FeatureGrid = GRID):
             f"feature window ({2 * hx:.3f} m x {2 * hy:.3f} m); give a larger terrain")
 
 
+def start_feature(hm: HeightMap, start_feet, grid: FeatureGrid = GRID):
+    """(zero-mean feature, mean height) of a step starting on `start_feet` (4, 3) on `hm`, or
+    None when its local frame cannot be formed or its window leaves the map."""
+    from common.errors import FrameError
+    from common.frames import stance_frame
+    try:
+        fr = stance_frame(start_feet)
+    except FrameError:
+        return None
+    if not bool(window_inside(hm, fr.x, fr.y, fr.yaw, grid)):
+        return None
+    w = raw_window(hm, fr.x, fr.y, fr.yaw, grid)
+    m = float(w.mean())
+    return w - m, m
+
+
+def basis_identity(basis: "PCABasis") -> dict:
+    """What names a PCA basis in a library header: its file, hash and making."""
+    path = basis.provenance.get("path", "")
+    return {"path": _display_path(path), "sha256": _sha256(path) if path else None,
+            "created": basis.provenance.get("created"), "n_components": basis.k}
+
+
+def attach_features(library, terrain: HeightMap, basis: "PCABasis | None" = None,
+                    grid: FeatureGrid = GRID) -> int:
+    """Store every step's height feature on `terrain` (the one it was recorded on) in the
+    library (format version 2), so that transfer needs that terrain no more. Steps whose
+    window leaves the map keep none. Returns the number of steps given a feature."""
+    basis = basis if basis is not None else PCABasis.load(grid=grid)
+    basis.check_grid(grid)
+    n = 0
+    for st in library.steps:
+        f = start_feature(terrain, st.start_feet, grid)
+        st.feature, st.feature_mean = (None, float("nan")) if f is None else f
+        n += f is not None
+    library.feature_info = {"grid": grid.as_dict(), "basis": basis_identity(basis),
+                            "terrain": str(terrain.meta.get("spec", terrain.name))}
+    return n
+
+
+def stored_grid(library) -> FeatureGrid | None:
+    """The grid of a library's stored features, or None when it has none."""
+    g = (library.feature_info or {}).get("grid")
+    if not g:
+        return None
+    return FeatureGrid(int(g["nx"]), int(g["ny"]), float(g["spacing"]))
+
+
 # ---------------------------------------------------------------- PCA basis
 
 

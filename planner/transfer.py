@@ -1,7 +1,8 @@
 """Library transfer (paper, section V): place each step where the new terrain looks the same.
 
 For every step of a source library, its feature (the terrain around its local frame on the
-terrain it was recorded on, see features.py) is projected into the PCA space. Candidate
+terrain it was recorded on, see features.py; stored with the step in a version 2 library, so
+that terrain is needed only for steps without one) is projected into the PCA space. Candidate
 local frames are laid over the whole new map (a lattice of positions at each yaw within
 pi/4 of +x) and projected the same way. Each step goes to the candidate at the smallest
 squared distance, unless that distance is above a threshold; then every state of the step
@@ -45,7 +46,7 @@ from common.library import Library, Step
 from common.terrain import HeightMap
 
 from .features import (GRID, FeatureGrid, PCABasis, PlannerError, check_map, raw_window,
-                       window_inside)
+                       stored_grid, window_inside)
 
 log = logging.getLogger(__name__)
 
@@ -337,14 +338,25 @@ class StepFeature:
     proj: np.ndarray        # (k,)
 
 
-def step_features(steps: Sequence[Step], source: HeightMap, basis: PCABasis):
-    """Per step: a StepFeature, or a string saying why the step cannot be matched."""
+def step_features(steps: Sequence[Step], source: HeightMap | None, basis: PCABasis,
+                  stored: FeatureGrid | None = None):
+    """Per step: a StepFeature, or a string saying why the step cannot be matched.
+
+    A step's stored feature (library format version 2) is used when `stored`, the grid it
+    was sampled on, is the basis's grid; otherwise the feature is sampled from `source`,
+    the terrain the step was recorded on."""
     out = []
     for k, st in enumerate(steps):
         try:
             fr = stance_frame(st.start_feet)
         except FrameError as e:
             out.append(f"no local frame: {e}")
+            continue
+        if st.feature is not None and stored == basis.grid and len(st.feature) == basis.grid.size:
+            out.append(StepFeature(fr, float(st.feature_mean), basis.project(st.feature)))
+            continue
+        if source is None:
+            out.append("no stored height feature for the basis's grid, and no source terrain given")
             continue
         if not bool(window_inside(source, fr.x, fr.y, fr.yaw, basis.grid)):
             out.append("its window leaves the source terrain")
@@ -550,12 +562,14 @@ class TransferResult:
     matches: list = field(default_factory=list)   # per source step: list of Match (empty: unmatched)
 
 
-def transfer_library(library: Library, source: HeightMap, terrain: HeightMap, basis: PCABasis | None = None,
+def transfer_library(library: Library, source: HeightMap | None, terrain: HeightMap, basis: PCABasis | None = None,
                      threshold: float | None = None, spec: CandidateSpec = CandidateSpec(),
                      method: str = "fast", max_matches: int = 1, min_separation: float = 0.10,
                      refine_matches: bool = True, progress: bool | None = False,
                      name: str | None = None) -> tuple[Library, dict]:
     """Transfer `library` (recorded on `source`) to `terrain`; returns (new Library, report).
+
+    `source` may be None when the steps carry their stored height features (format 2).
 
     `max_matches` > 1 places a step at up to that many separated local minima below the
     threshold, `min_separation` metres apart. Unmatched steps are left out of the new
@@ -566,7 +580,7 @@ def transfer_library(library: Library, source: HeightMap, terrain: HeightMap, ba
     return res.library, res.report
 
 
-def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCABasis | None = None,
+def transfer(library: Library, source: HeightMap | None, terrain: HeightMap, basis: PCABasis | None = None,
              threshold: float | None = None, spec: CandidateSpec = CandidateSpec(),
              method: str = "fast", max_matches: int = 1, min_separation: float = 0.10,
              refine_matches: bool = True, progress: bool | None = False,
@@ -585,7 +599,7 @@ def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCA
     t0 = time.perf_counter()
     name = name if name is not None else (library.name or library.source or "library")
 
-    feats = step_features(library.steps, source, basis)
+    feats = step_features(library.steps, source, basis, stored_grid(library))
     bar = Progress(len(spec.yaws()), f"transfer {len(library)} steps", enabled=progress)
     blocks = CANDIDATE_METHODS[method](terrain, basis, spec)
     # Lattice candidates first (best, or separated minima below a looser bound, so that
@@ -604,7 +618,8 @@ def transfer(library: Library, source: HeightMap, terrain: HeightMap, basis: PCA
     n_matched = sum(1 for p in per_step if p)
     wall = time.perf_counter() - t0
     report = {
-        "library": name, "source_terrain": source.name, "terrain": terrain.name,
+        "library": name, "source_terrain": source.name if source is not None else "(stored features)",
+        "terrain": terrain.name,
         "method": method, "threshold": threshold, "candidates": dict(spec.as_dict(), count=int(count)),
         "max_matches": max_matches, "min_separation": min_separation, "refined": bool(refine_matches),
         "basis": {k: basis.provenance.get(k) for k in ("path", "n_components", "explained_fraction", "created")},
@@ -623,6 +638,8 @@ def _check_inputs(library, source, terrain, method: str, max_matches: int) -> No
     if not isinstance(library, Library):
         raise PlannerError(f"transfer: library must be a Library, got {type(library).__name__}")
     for label, hm in (("source terrain", source), ("terrain", terrain)):
+        if hm is None and label == "source terrain":
+            continue                    # the steps' stored features stand in for it
         if not isinstance(hm, HeightMap):
             raise PlannerError(f"transfer: {label} must be a HeightMap, got {type(hm).__name__}")
     if method not in CANDIDATE_METHODS:
@@ -637,6 +654,8 @@ def _lattice_matches(feats, blocks, lattice_bound: float, max_matches: int, min_
     good = [i for i, f in enumerate(feats) if isinstance(f, StepFeature)]
     gfeats = [feats[i] for i in good]
     per_step: list[list[Match]] = [[] for _ in feats]
+    if not gfeats:                     # nothing to match: only count the candidates
+        return per_step, sum(len(b) for b in blocks)
     if max_matches == 1:
         best, count = best_matches(gfeats, blocks, progress)
         for gi, i in enumerate(good):

@@ -50,3 +50,30 @@ def test_latency_out_of_range_is_refused():
         Latency(command_s=0.02)
     with pytest.raises(ValueError, match="pose_s"):
         Latency(pose_s=-0.001)
+
+
+def test_a_plan_goes_to_the_core_as_the_plan_message_and_a_bad_one_is_refused():
+    import pytest
+    from test_playback import standing_steps_library
+    h = Harness("flat")
+    h.tick()
+    h.load_plan(standing_steps_library(n=3), plan_id=21)
+    h.tick()
+    assert h.core.plan_id == 21 and len(h.core.plan) == 3
+    bad = standing_steps_library(n=3)
+    bad.goal_tolerance = -1.0
+    with pytest.raises(ValueError, match="goal_tolerance = -1.0 is negative"):
+        h.load_plan(bad)
+    h.tick()
+    assert h.core.plan_id == 21
+
+
+def test_recording_leaves_one_sample_per_tick_for_segmentation():
+    h = Harness("flat", record=True)
+    for _ in range(20):
+        h.tick()
+    assert 18 <= len(h.samples) <= 20                     # from the first state of the robot on
+    s = h.samples[-1]
+    assert np.allclose(s.q, h.last_input.q) and np.allclose(s.body_pos, h.last_input.body.pos)
+    lib, report = h.recording()
+    assert len(lib) == 0 and report.samples == len(h.samples)     # standing only: no swing

@@ -180,3 +180,62 @@ def test_planned_steps_keep_footholds_body_and_the_plan_goal(tmp_path):
     assert np.allclose(moved.planned_body, [*T.apply([0.31, 0.3, 0.135]), np.pi / 2])
     with pytest.raises(LibraryError, match="footholds"):
         Step(feet, [0.3, 0.3, 0.135], [1, 0, 0, 0], standing_pose(), **empty, origin="planned")
+
+
+def _v2_library(tmp_path):
+    from common.terrain import project_board
+    from planner.features import attach_features
+    from planner.synthetic import standing_library
+    board = project_board("rocks1")
+    lib = standing_library(board, [(0.3, 0.3, 0.0), (0.32, 0.28, 0.1), (0.05, 0.3, 0.0)])
+    n = attach_features(lib, board)
+    return board, lib, n
+
+
+def test_version_2_stores_each_steps_height_feature_with_its_grid_and_basis(tmp_path):
+    from planner.features import GRID
+    board, lib, n = _v2_library(tmp_path)
+    assert n == 2 and lib[2].feature is None           # its window leaves the board at x = 0.05
+    loaded = Library.load(lib.save(tmp_path / "v2.npz"))
+    assert_same(lib, loaded)
+    for a, b in zip(lib, loaded):
+        assert (a.feature is None) == (b.feature is None)
+        if a.feature is not None:
+            np.testing.assert_array_equal(a.feature, b.feature)
+            assert a.feature.shape == (GRID.size,) and abs(a.feature.mean()) < 1e-12
+            assert b.feature_mean == a.feature_mean
+    info = loaded.feature_info
+    assert info["grid"] == GRID.as_dict() and info["basis"]["path"].endswith("basis.npz")
+    assert info["basis"]["sha256"] and info["terrain"] == "rocks1"
+    with np.load(tmp_path / "v2.npz") as z:
+        assert json.loads(str(z["header"]))["version"] == 2
+    # A moved step describes other terrain: it keeps no feature.
+    assert lib[0].transformed(Pose(np.array([0.1, 0, 0]), quat_from_rpy(0, 0, 0))).feature is None
+
+
+def test_version_1_files_still_load(tmp_path, library):
+    path = library.save(tmp_path / "lib.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files if k not in ("feature", "feature_mean")}
+    header = json.loads(str(arrays["header"]))
+    header["version"] = 1
+    header.pop("feature")
+    arrays["header"] = np.array(json.dumps(header))
+    np.savez(tmp_path / "v1.npz", **arrays)
+    loaded = Library.load(tmp_path / "v1.npz")
+    assert_same(library, loaded)
+    assert loaded.feature_info is None and all(s.feature is None for s in loaded)
+
+
+def test_features_that_disagree_with_the_header_are_an_error(tmp_path):
+    board, lib, _ = _v2_library(tmp_path)
+    path = lib.save(tmp_path / "v2.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["feature"] = arrays["feature"][:, :100]
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(LibraryError, match="feature grid"):
+        Library.load(tmp_path / "bad.npz")
+    lib.feature_info = None
+    with pytest.raises(LibraryError, match="feature_info"):
+        lib.save(tmp_path / "none.npz")

@@ -52,6 +52,13 @@ def assert_same_input(a: TickInput, b: TickInput):
             if x is not None:
                 np.testing.assert_array_equal(x.pos, y.pos)
                 np.testing.assert_array_equal(x.quat, y.quat)
+        elif name == "plan":
+            assert (x is None) == (y is None)
+            if x is not None:
+                assert x.plan_id == y.plan_id and len(x) == len(y)
+                for a_, b_ in zip(x.steps, y.steps):
+                    np.testing.assert_array_equal(a_.q, b_.q)
+                    np.testing.assert_array_equal(a_.start_feet, b_.start_feet)
         elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
             np.testing.assert_array_equal(x, y, err_msg=name)
         else:
@@ -197,6 +204,29 @@ def test_a_tick_that_raises_damps_with_the_reason_and_recovers():
     assert out.mode == M.MODE_STAND and core.reason == "standing"
 
 
+# ------------------------------------------------------------------ PLAN
+
+def test_a_good_plan_reaches_every_tick_as_a_library_and_a_bad_one_is_refused():
+    from test_playback import standing_steps_library
+    inputs = Inputs()
+    assert inputs.tick_input(0.0).plan is None
+    lib = standing_steps_library(n=4)
+    lib.plan_id = 11
+    assert inputs.receive("PLAN", lib.to_lcm(1), 0.1) is None
+    got = inputs.tick_input(0.2).plan
+    assert got is inputs.tick_input(0.3).plan               # the same object: no copy per tick
+    assert got.plan_id == 11 and len(got) == 4
+    np.testing.assert_array_equal(got.steps[2].q, lib.steps[2].q)
+    np.testing.assert_allclose(got.goal, lib.goal)
+    bad = lib.to_lcm(2)
+    bad.plan_id = 12
+    bad.steps[1].q[0][0] = math.nan
+    why = inputs.receive("PLAN", bad, 0.4)
+    assert why == "PLAN.steps[1].q[0][0] = nan is not finite"
+    assert inputs.bad["PLAN"] == 1 and inputs.last_bad == why
+    assert inputs.tick_input(0.5).plan.plan_id == 11        # the last good plan is kept
+
+
 # ------------------------------------------------------------------ shell == harness
 
 class FakeClock:
@@ -334,3 +364,71 @@ def test_the_executor_process_survives_bad_teleop_while_standing(lcm_url):
         out = proc.communicate(timeout=10)[0]
     assert "TELEOP refused: TELEOP.vx = inf is not finite" in out
     assert out.count("TELEOP refused") == 1                 # logged once, rate-limited
+
+
+def test_the_executor_process_plays_a_plan_on_command(lcm_url):
+    """`python -m executor` subscribes PLAN: a plan published by hand is held (its id in
+    EXECUTOR_STATUS.plan_id) and `EXECUTOR_COMMAND play` enters playback, whose plan id and
+    step go out in EXECUTOR_TICK."""
+    import os
+    import subprocess
+    import sys
+    import threading
+    from pathlib import Path
+
+    from common.bus import Bus
+    from lcmtypes import executor_tick_t
+    from test_playback import standing_steps_library
+
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, LCM_DEFAULT_URL=lcm_url, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "executor", "--duration", "30"], cwd=repo, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    bus = Bus(lcm_url)
+    status, ticks = [], []
+    bus.subscribe("EXECUTOR_STATUS", executor_status_t, lambda m, ch: status.append(m))
+    bus.subscribe("EXECUTOR_TICK", executor_tick_t, lambda m, ch: ticks.append(m))
+    bus.start()
+    stop = threading.Event()
+    robot = PerfectRobot()
+    js, bp = state_messages(robot)
+
+    def publish_state():
+        while not stop.is_set():
+            bus.publish("JOINT_STATE", js)
+            bus.publish("BODY_POSE", bp)
+            time.sleep(0.01)
+    pub = threading.Thread(target=publish_state, daemon=True)
+    pub.start()
+
+    def wait_for(cond, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if status and cond(status[-1]):
+                return status[-1]
+            time.sleep(0.05)
+        return None
+    try:
+        st = wait_for(lambda m: m.reason == "standing", 20.0)
+        assert st is not None, (status[-1].reason if status else "no EXECUTOR_STATUS", proc.poll())
+        assert st.plan_id == 0
+        lib = standing_steps_library(n=6, goal=False)
+        lib.plan_id = 77
+        bus.publish("PLAN", lib.to_lcm(1))
+        st = wait_for(lambda m: m.plan_id == 77, 3.0)
+        assert st is not None and st.mode == M.MODE_STAND      # held, not walked without `play`
+        cmd = executor_command_t()
+        cmd.utime, cmd.command = 2, "play"
+        bus.publish("EXECUTOR_COMMAND", cmd)
+        st = wait_for(lambda m: m.mode == M.MODE_PLAYBACK, 3.0)
+        assert st is not None, status[-1].reason
+        assert st.plan_id == 77 and st.bad_messages == 0 and st.tick_errors == 0
+        time.sleep(0.2)
+        assert any(t.plan_id == 77 and t.plan_step >= 0 for t in ticks)
+    finally:
+        stop.set()
+        pub.join(1.0)
+        bus.close()
+        if proc.poll() is None:
+            proc.terminate()
+        proc.communicate(timeout=10)

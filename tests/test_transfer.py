@@ -307,3 +307,24 @@ def test_cli_pca_builds_a_basis(tmp_path, capsys):
 def test_library_error_type_is_the_foundations():
     with pytest.raises(LibraryError):
         Library.load("/nonexistent.npz")
+
+
+def test_stored_features_transfer_without_the_source_terrain(basis, tmp_path):
+    """A version 2 library carries its steps' features: transfer back home needs no source
+    terrain and gives the matches it gives with it."""
+    from planner.features import attach_features
+    hm = project_board("rocks1")
+    lib = synthetic.standing_library(hm, with_relief(hm, synthetic.random_poses(hm, 24, seed=5))[:6])
+    assert attach_features(lib, hm, basis) == len(lib)
+    lib = Library.load(lib.save(tmp_path / "v2.npz"))
+    with_source = transfer(lib, hm, hm, basis)
+    without = transfer(lib, None, hm, basis)
+    assert_back_home(lib, without)
+    for a, b in zip(with_source.report["steps"], without.report["steps"]):
+        assert (a["x"], a["y"], a["yaw"]) == pytest.approx((b["x"], b["y"], b["yaw"]), abs=1e-9)
+    assert without.report["source_terrain"] == "(stored features)"
+    # Without stored features and without the terrain, a step cannot be matched, and says why.
+    lib.feature_info = None
+    res = transfer(lib, None, hm, basis)
+    assert res.report["matched"] == 0
+    assert "no source terrain" in res.report["steps"][0]["reason"]

@@ -22,6 +22,7 @@ COMMANDS = {
     "teleop": ("tools.teleop", "teleoperation: joystick or scripted TELEOP messages"),
     "launch": ("tools.launch", "start, watch and stop a set of processes from a launch file"),
     "record": ("tools.record", "record LCM traffic with lcm-logger"),
+    "library": ("tools.library_tool", "step libraries: segment recordings, demonstrate, info, plot"),
     "terrain": ("tools.terrain_tool", "terrain boards: generate, inspect, compose, plot"),
     "model": ("common.__main__", "the robot model: masses, limits, standing pose, foot positions"),
     "demo": ("tools.demo", "the main job: run the story on the simulator, write log and figures"),

@@ -13,10 +13,16 @@ TELEOP, ESTOP and EXECUTOR_COMMAND messages are handed to executor.inputs.Inputs
 validates them and builds the TickInput, as in `python -m executor`; the core is warmed up
 the same way too. It lives with the tools because it imports the simulator, the driver and
 the mocap bridge, which the executor never does.
+
+A library reaches the core as the PLAN message it would get in the process (`load_plan`);
+`play` walks it. With `record=True` every tick leaves a planner.segment.Sample (the measured
+joints through the driver core, the estimator's body pose, the executor's annotation and
+set-points), so that a walk can be cut into a library of recorded steps (`recording`).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,6 +31,8 @@ from common.frames import quat_to_rpy
 from executor.core import ExecutorConfig, ExecutorCore, warm_up
 from executor.inputs import Inputs
 from lcmtypes import estop_t, executor_command_t, executor_status_t, teleop_t
+
+M = executor_status_t
 
 TICK = 0.01            # executor period, s
 
@@ -86,12 +94,29 @@ class RunResult:
         return self.distance / self.walk_time if self.walk_time > 0 else 0.0
 
 
+@dataclass
+class PlayResult:
+    """One playback run: how it ended and where the body got to (ground truth, SIM_STATE)."""
+    reason: str                     # the executor's reason when playback ended
+    goal_reached: bool
+    steps_played: int               # recorded steps played back
+    planned_walked: int             # planned steps the crawl walked
+    plan_steps: list                # the plan's steps in the order walked
+    end: np.ndarray                 # body position at the end
+    end_yaw: float
+    sim_time: float                 # s of playback
+    fell: bool
+    compute_ms: np.ndarray = field(repr=False)     # core tick compute time of each playback tick
+    compute_cpu_ms: np.ndarray = field(repr=False)  # ... its CPU time
+    body_trace: np.ndarray = field(repr=False)     # (n, 4): t, x, y, z
+
+
 class Harness:
     """SimCore + driver core + mocap estimator + executor core, stepped together."""
 
     def __init__(self, terrain="flat", start=(0.25, None, 0.0), terrain_dir=None,
                  executor: ExecutorConfig | None = None, sim_config=None,
-                 latency: Latency | None = None):
+                 latency: Latency | None = None, record: bool = False):
         from mocap_bridge.config import load_config as load_mocap_config
         from mocap_bridge.estimator import Estimator
         from robot_driver.driver import Driver, DriverConfig
@@ -114,6 +139,10 @@ class Harness:
         self.core = ExecutorCore(config, terrain=self.terrain)
         self.inputs = Inputs()
         self.last_input = None          # the TickInput of the latest tick
+        self.record = record
+        self.last_compute = 0.0         # s the core took in the latest tick (wall clock)
+        self.last_compute_cpu = 0.0     # ... and its CPU time (the same, less waiting for a core)
+        self.samples = []               # planner.segment.Sample per tick, when recording
         self._pose = None
         self._seq = 0
         self._start_driver()
@@ -170,7 +199,12 @@ class Harness:
             m.utime, m.command = _utime(now), request
             self.inputs.receive("EXECUTOR_COMMAND", m, now)
         inp = self.last_input = self.inputs.tick_input(now)
+        c0, u0 = time.perf_counter(), time.thread_time()
         out = self.core.tick(inp)
+        self.last_compute = time.perf_counter() - c0      # the core's own share of the tick
+        self.last_compute_cpu = time.thread_time() - u0   # ... on the CPU: without other load
+        if self.record:
+            self._sample(now, inp, out)
         n = int(round(TICK / self.sim.dt))
         if self.latency is None:
             self._send(d.on_command(self._command_msg(out.command, now), now, int(round(now * 1e6))), now)
@@ -192,6 +226,70 @@ class Harness:
             if k < n:
                 self.sim.step(1)
         return out
+
+    def _sample(self, now, inp, out):
+        from planner.segment import Sample
+        if inp.q is None or inp.body is None:
+            return                       # before the first state of the robot
+        self.samples.append(Sample(
+            t=now, q=inp.q, body_pos=inp.body.pos, body_quat=inp.body.quat, stance=out.stance,
+            mode=out.mode, step=out.step, q_des=out.command.q_des, joint_age=inp.joint_age,
+            pose_age=inp.pose_age, pose_valid=inp.pose_valid))
+
+    def recording(self, **kw):
+        """The samples recorded so far cut into a Library of recorded steps (planner.segment):
+        (Library, SegmentReport)."""
+        from planner.segment import segment
+        kw.setdefault("terrain", self.terrain.meta.get("spec", self.terrain.name))
+        kw.setdefault("source", "tools.harness recording")
+        return segment(self.samples, **kw)
+
+    def load_plan(self, library, plan_id: int | None = None):
+        """Hand a Library to the executor as the PLAN message the process would receive."""
+        from dataclasses import replace
+        if plan_id is not None:
+            library = replace(library, plan_id=plan_id)
+        now = self.sim.time
+        why = self.inputs.receive("PLAN", library.to_lcm(_utime(now)), now)
+        if why is not None:
+            raise ValueError(f"the executor refused the plan: {why}")
+
+    def stand(self, seconds: float = 3.0):
+        """Tick without teleop for `seconds` (the robot rises and holds)."""
+        for _ in range(int(round(seconds / TICK))):
+            self.tick()
+
+    def play(self, duration: float = 120.0, request: str | None = "play") -> PlayResult:
+        """Send `play` and tick until playback ends (the executor leaves PLAYBACK), `duration`
+        of simulated time passes, or the robot falls."""
+        w = self.sim.world
+        pb = self.core.states[M.MODE_PLAYBACK]
+        crawl0, played0 = self.core.gait.steps_done, pb.played
+        times, cpu, trace, walked = [], [], [], []
+        started = fell = False
+        out = None
+        t0 = self.sim.time
+        for k in range(int(round(duration / TICK))):
+            out = self.tick(request=request if k == 0 else None)
+            if out.mode == M.MODE_PLAYBACK or out.plan_step >= 0:
+                started = True
+                times.append(self.last_compute)
+                cpu.append(self.last_compute_cpu)
+                if out.plan_step >= 0 and (not walked or walked[-1] != out.plan_step):
+                    walked.append(out.plan_step)
+            s = w.state()
+            trace.append((self.sim.time, *s.pos))
+            roll, pitch, _ = quat_to_rpy(s.quat)
+            if out.mode == M.MODE_ESTOP or abs(roll) > 0.5 or abs(pitch) > 0.5:
+                fell = True
+                break
+            if started and out.mode != M.MODE_PLAYBACK:
+                break
+        pose = w.body_pose()
+        return PlayResult(out.reason if out is not None else "", pb.goal_reached, pb.played - played0,
+                          self.core.gait.steps_done - crawl0, walked, pose.pos.copy(),
+                          float(quat_to_rpy(pose.quat)[2]), self.sim.time - t0, fell,
+                          np.array(times) * 1e3, np.array(cpu) * 1e3, np.array(trace))
 
     def run(self, teleop_script, duration: float, stop_margin: float = 0.15) -> RunResult:
         """Drive with a teleop script (list of (t, vx, vy, yaw_rate)) until `duration`, a fall,
