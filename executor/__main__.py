@@ -37,6 +37,9 @@ log = logging.getLogger("executor")
 
 SUBSCRIPTIONS = {"JOINT_STATE": joint_state_t, "BODY_POSE": body_pose_t, "TELEOP": teleop_t,
                  "ESTOP": estop_t, "EXECUTOR_COMMAND": executor_command_t, "PLAN": library_t}
+# The inputs EXECUTOR_TICK names (message utime, arrival time), so that `trajlib replay` can
+# rebuild each tick's input from a recording.
+SOURCES = ("JOINT_STATE", "BODY_POSE", "TELEOP", "PLAN")
 ERROR_LOG_INTERVAL = 5.0          # s between warnings of repeated tick errors or safety notes
 
 
@@ -99,6 +102,8 @@ class Shell:
         self.core = ExecutorCore(config, terrain=terrain)
         self.clock = clock                 # arrival times of messages, on the ticks' clock
         self.inputs = Inputs()
+        self._lock = threading.Lock()      # a tick's input and the sources it names agree
+        self._sources, self.tick_sources = {}, {}
         self.bus = Bus()
         for channel, msg_type in SUBSCRIPTIONS.items():
             self.bus.subscribe(channel, msg_type, self._on_message)
@@ -111,16 +116,26 @@ class Shell:
         self._last_error_log = -1e9
 
     def _on_message(self, msg, channel):
-        self.inputs.receive(channel, msg, self.clock())
+        t = self.clock()
+        if channel == "PLAN":            # decoding a plan takes milliseconds: not under the lock
+            if self.inputs.receive(channel, msg, t) is None:
+                with self._lock:
+                    self._sources[channel] = (msg.utime, t)
+            return
+        with self._lock:
+            if self.inputs.receive(channel, msg, t) is None and channel in SOURCES:
+                self._sources[channel] = (msg.utime, t)
 
     def _input(self, t: float) -> TickInput:
-        return self.inputs.tick_input(t)
+        with self._lock:
+            self.tick_sources = dict(self._sources)
+            return self.inputs.tick_input(t)
 
-    def _publish_command(self, cmd, out=None):
+    def _publish_command(self, cmd, out=None, inp=None):
         utime = now_utime()
         self.bus.publish("JOINT_COMMAND", cmd.to_lcm(utime, self.seq))
         if out is not None:
-            self.bus.publish("EXECUTOR_TICK", out.annotation(utime, self.seq))
+            self.bus.publish("EXECUTOR_TICK", out.annotation(utime, self.seq, inp, self.tick_sources))
         self.seq += 1
 
     def _publish_status(self, out, inp):
@@ -168,7 +183,7 @@ class Shell:
             if t_end is not None and t >= t_end:
                 break
             inp, out = self.step(t)
-            self._publish_command(out.command, out)
+            self._publish_command(out.command, out, inp)
             if out.mode != last_mode:
                 log.info("mode %s: %s", MODE_NAMES[out.mode], out.reason)
                 last_mode = out.mode

@@ -89,9 +89,11 @@ class TickOutput:
     plan_id: int = 0                    # the plan being played back, 0 if none
     plan_step: int = -1                 # ... and the index of its step being walked
 
-    def annotation(self, utime: int, seq: int):
+    def annotation(self, utime: int, seq: int, inp: "TickInput | None" = None, sources: dict | None = None):
         """The EXECUTOR_TICK message (lcmtypes.executor_tick_t) of this tick: the stance
-        configuration that segments a recording into footsteps."""
+        configuration that segments a recording into footsteps, and what the tick's input was
+        made of (inp, and sources: channel -> (message utime, arrival time) of the latest
+        accepted JOINT_STATE, BODY_POSE, TELEOP and PLAN), so that a replay can rebuild it."""
         from lcmtypes import executor_tick_t
         m = executor_tick_t()
         m.utime, m.seq, m.mode, m.step = int(utime), int(seq), int(self.mode), int(self.step)
@@ -99,6 +101,14 @@ class TickOutput:
         flight = [i for i in range(4) if not self.stance[i]]
         m.swing_leg = flight[0] if len(flight) == 1 else -1
         m.plan_id, m.plan_step = int(self.plan_id), int(self.plan_step)
+        if inp is not None:
+            m.t, m.request = float(inp.t), inp.request or ""
+            m.estop, m.estop_reason = bool(inp.estop), inp.estop_reason or ""
+        for channel, (mu, mt) in (sources or {}).items():
+            name = channel.lower()
+            setattr(m, f"{name}_utime", int(mu))
+            if name != "plan":
+                setattr(m, f"{name}_t", float(mt))
         return m
 
 

@@ -13,11 +13,11 @@ class executor_tick_t(object):
     paper's recordings are "annotated with the stance configuration"), beside JOINT_COMMAND.
     """
 
-    __slots__ = ["utime", "seq", "mode", "step", "stance", "swing_leg", "plan_id", "plan_step"]
+    __slots__ = ["utime", "seq", "mode", "step", "stance", "swing_leg", "plan_id", "plan_step", "t", "joint_state_utime", "joint_state_t", "body_pose_utime", "body_pose_t", "teleop_utime", "teleop_t", "plan_utime", "request", "estop", "estop_reason"]
 
-    __typenames__ = ["int64_t", "int64_t", "int8_t", "int32_t", "boolean", "int8_t", "int64_t", "int32_t"]
+    __typenames__ = ["int64_t", "int64_t", "int8_t", "int32_t", "boolean", "int8_t", "int64_t", "int32_t", "double", "int64_t", "double", "int64_t", "double", "int64_t", "double", "int64_t", "string", "boolean", "string"]
 
-    __dimensions__ = [None, None, None, None, [4], None, None, None]
+    __dimensions__ = [None, None, None, None, [4], None, None, None, None, None, None, None, None, None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -60,6 +60,43 @@ class executor_tick_t(object):
         LCM Type: int32_t
         """
 
+        self.t = 0.0
+        """
+        index of the plan's step being walked, -1 if none
+        The tick's input, so that `trajlib replay` can hand a shadow core the same one: the
+        tick's time and the latest accepted JOINT_STATE, BODY_POSE, TELEOP and PLAN (their
+        utime, 0 if none yet, and when each arrived), all on the executor's clock, in s.
+        LCM Type: double
+        """
+
+        self.joint_state_utime = 0
+        """ LCM Type: int64_t """
+        self.joint_state_t = 0.0
+        """ LCM Type: double """
+        self.body_pose_utime = 0
+        """ LCM Type: int64_t """
+        self.body_pose_t = 0.0
+        """ LCM Type: double """
+        self.teleop_utime = 0
+        """ LCM Type: int64_t """
+        self.teleop_t = 0.0
+        """ LCM Type: double """
+        self.plan_utime = 0
+        """ LCM Type: int64_t """
+        self.request = ""
+        """ LCM Type: string """
+        self.estop = False
+        """
+        the EXECUTOR_COMMAND this tick took, "" if none
+        LCM Type: boolean
+        """
+
+        self.estop_reason = ""
+        """
+        the e-stop latch of the input, and its reason
+        LCM Type: string
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -70,7 +107,16 @@ class executor_tick_t(object):
     def _encode_one(self, buf):
         buf.write(struct.pack(">qqbi", self.utime, self.seq, self.mode, self.step))
         buf.write(struct.pack('>4b', *self.stance[:4]))
-        buf.write(struct.pack(">bqi", self.swing_leg, self.plan_id, self.plan_step))
+        buf.write(struct.pack(">bqidqdqdqdq", self.swing_leg, self.plan_id, self.plan_step, self.t, self.joint_state_utime, self.joint_state_t, self.body_pose_utime, self.body_pose_t, self.teleop_utime, self.teleop_t, self.plan_utime))
+        __request_encoded = self.request.encode('utf-8')
+        buf.write(struct.pack('>I', len(__request_encoded)+1))
+        buf.write(__request_encoded)
+        buf.write(b"\0")
+        buf.write(struct.pack(">b", self.estop))
+        __estop_reason_encoded = self.estop_reason.encode('utf-8')
+        buf.write(struct.pack('>I', len(__estop_reason_encoded)+1))
+        buf.write(__estop_reason_encoded)
+        buf.write(b"\0")
 
     @staticmethod
     def decode(data: bytes):
@@ -87,13 +133,18 @@ class executor_tick_t(object):
         self = executor_tick_t()
         self.utime, self.seq, self.mode, self.step = struct.unpack(">qqbi", buf.read(21))
         self.stance = [bool(x) for x in struct.unpack('>4b', buf.read(4))]
-        self.swing_leg, self.plan_id, self.plan_step = struct.unpack(">bqi", buf.read(13))
+        self.swing_leg, self.plan_id, self.plan_step, self.t, self.joint_state_utime, self.joint_state_t, self.body_pose_utime, self.body_pose_t, self.teleop_utime, self.teleop_t, self.plan_utime = struct.unpack(">bqidqdqdqdq", buf.read(77))
+        __request_len = struct.unpack('>I', buf.read(4))[0]
+        self.request = buf.read(__request_len)[:-1].decode('utf-8', 'replace')
+        self.estop = bool(struct.unpack('b', buf.read(1))[0])
+        __estop_reason_len = struct.unpack('>I', buf.read(4))[0]
+        self.estop_reason = buf.read(__estop_reason_len)[:-1].decode('utf-8', 'replace')
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if executor_tick_t in parents: return 0
-        tmphash = (0x90dd90b9176d9793) & 0xffffffffffffffff
+        tmphash = (0x7bf41e44abe64cab) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

@@ -232,16 +232,24 @@ def crawl_steps(planned, clearance: float = 0.035, shift_time: float = 0.3,
     return steps
 
 
-def walking_library(terrain: HeightMap, walks, name: str = "walks", tolerance: float = 0.04) -> Library:
+def walking_library(terrain: HeightMap, walks, name: str = "walks", tolerance: float = 0.04,
+                    skip_failed: bool = False) -> Library:
     """Steps of crawl walks planned by the footstep planner across `terrain`: walks are
     (x0, y0, yaw, x1, y1), from the nominal stance at (x0, y0, yaw) to (x1, y1). A stand-in
-    for recorded demonstrations whose steps chain, as a recorded walk's do."""
-    from .footsteps import FootstepPlanner
+    for recorded demonstrations whose steps chain, as a recorded walk's do. A walk the
+    planner cannot plan raises FootstepPlanError, or with skip_failed is left out (logged)."""
+    from .footsteps import FootstepPlanError, FootstepPlanner
     from .plan import nominal_stance
     planner = FootstepPlanner(terrain)
     steps = []
     for x0, y0, yaw, x1, y1 in walks:
-        plan = planner.plan(nominal_stance(terrain, x0, y0, yaw), goal=(x1, y1), tolerance=tolerance)
+        try:
+            plan = planner.plan(nominal_stance(terrain, x0, y0, yaw), goal=(x1, y1), tolerance=tolerance)
+        except FootstepPlanError as e:
+            if not skip_failed:
+                raise
+            log.warning("walk (%.2f, %.2f, %.2f) -> (%.2f, %.2f) left out: %s", x0, y0, yaw, x1, y1, e)
+            continue
         steps += crawl_steps(plan.steps)
     return Library(steps, name=name, terrain=terrain.meta.get("spec", terrain.name), source="planner.synthetic",
                    meta={"generator": "planner.synthetic.walking_library", "walks": [list(map(float, w)) for w in walks]})

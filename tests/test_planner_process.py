@@ -173,3 +173,48 @@ def test_bad_input_fails_with_a_reason_and_the_planner_keeps_serving(lcm_url, tm
     finally:
         robot.close()
         stop(proc)
+
+
+def test_the_stack_walks_a_plan_from_a_goal_to_the_goal_in_real_time(tmp_path, library_file):
+    """config/sim.toml with the planner: a GOAL becomes a PLAN, `play` walks it, in real time,
+    and the executor stands at the goal; everything checked from the recording."""
+    from lcmtypes import executor_command_t
+    from tools.runlog import read_log
+    from tools.stack import Stack
+    from tools.teleop import parse_script
+
+    goal = (0.75, Y)
+
+    def send_goal(stack, bus):
+        # As a user would: once the planner says it is waiting for a goal (it transfers its
+        # library first, and may come up after the executor stands).
+        from common.bus import Latest
+        ready = Latest(bus, "PLANNER_STATUS", planner_status_t)
+        end = time.monotonic() + 60
+        while ready.get() is None and time.monotonic() < end:
+            time.sleep(0.05)
+        bus.publish("GOAL", goal_message(*goal, 0.05))
+
+    def send_play(stack, bus):
+        m = executor_command_t()
+        m.utime, m.command = now_utime(), "play"
+        bus.publish("EXECUTOR_COMMAND", m)
+
+    stack = Stack(COURSE, tmp_path / "plan.lcmlog", extra_env={"LIBRARY": str(library_file)})
+    run = stack.run(parse_script("0 0 0 0\n60 0 0 0\n"), events=[(0.5, send_goal), (1.0, send_play)],
+                    stop_when=lambda status: status.reason.startswith(("goal reached", "plan ")))
+    assert run.stood_after is not None, run.output[-3000:]
+    ev = read_log(run.log)
+    status = [m for _, m in ev["EXECUTOR_STATUS"]]
+    import lcm
+    planner = [planner_status_t.decode(e.data) for e in lcm.EventLog(str(run.log), "r")
+               if e.channel == "PLANNER_STATUS"]
+    done = [m for m in planner if m.state == planner_status_t.STATE_DONE]
+    assert done, [(m.state_name, m.reason) for m in planner[-5:]]
+    reasons = [m.reason for m in status]
+    assert any(r.startswith("goal reached") for r in reasons), "\n".join(dict.fromkeys(reasons))
+    assert any(m.mode_name == "playback" for m in status)
+    assert not any(m.mode_name == "estop" for m in status), sorted(set(reasons))
+    end = np.array([m.pos for _, m in ev["BODY_POSE"]][-1])
+    assert np.hypot(*(end[:2] - goal)) <= 0.08
+    assert status[-1].plan_id == done[-1].plan_id

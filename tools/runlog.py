@@ -21,6 +21,8 @@ TYPES = {
     "JOINT_STATE": lcmtypes.joint_state_t, "JOINT_COMMAND": lcmtypes.joint_command_t,
     "EXECUTOR_STATUS": lcmtypes.executor_status_t, "DRIVER_STATUS": lcmtypes.driver_status_t,
     "MOCAP_STATUS": lcmtypes.mocap_status_t, "TELEOP": lcmtypes.teleop_t, "ESTOP": lcmtypes.estop_t,
+    "EXECUTOR_TICK": lcmtypes.executor_tick_t, "EXECUTOR_COMMAND": lcmtypes.executor_command_t,
+    "PLAN": lcmtypes.library_t, "GOAL": lcmtypes.goal_t, "PLANNER_STATUS": lcmtypes.planner_status_t,
 }
 
 

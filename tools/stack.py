@@ -59,10 +59,11 @@ class Stack:
         os.killpg(self.pid(name), sig)
 
     def run(self, script: list[TeleopCommand], stand_timeout: float = 60.0,
-            events: list | None = None, rate: float = TeleopConfig.rate) -> StackRun:
+            events: list | None = None, rate: float = TeleopConfig.rate, stop_when=None) -> StackRun:
         """Launch, wait until standing, play the script, fire events [(t, callable)], stop.
 
-        Event times and script times count from when the executor first stood."""
+        Event times and script times count from when the executor first stood; stop_when
+        (an EXECUTOR_STATUS message -> bool) ends the script early once it holds."""
         self.log.parent.mkdir(parents=True, exist_ok=True)
         thread = threading.Thread(target=self._launch, daemon=True)
         t_launch = time.monotonic()
@@ -94,6 +95,11 @@ class Stack:
                         when, action = pending.pop(0)
                         fired.append((round(t, 2), getattr(action, "__name__", str(action))))
                         action(self, bus)
+                    s = status.get()
+                    if stop_when is not None and not pending and s is not None and stop_when(s.msg):
+                        fired.append((round(t, 2), "stop_when"))
+                        time.sleep(0.5)            # the recording gets the last messages
+                        break
                     k += 1
                     time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
         finally:

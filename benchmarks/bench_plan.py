@@ -1,0 +1,121 @@
+"""Planner benchmark: transfer, graph, search, and the footstep planner alone, on a four-board
+course whose last board was replaced by rocks (the paper's Figs. 9 and 10).
+
+    trajlib bench plan [--steps 171] [--course SPEC --modified SPEC] [--repeat N]
+
+The library: synthetic crawl walks (planner.synthetic.walking_library: seven walks in
+different lanes and headings whose steps chain, as recorded walks do), cut to --steps
+steps, on the source course; it is transferred onto the modified course (the fast matcher
+and, in the same run, the reference matcher), the graph is built with the footstep planner
+filling its edges, and searched from the start to the goal at the far end. For comparison
+the footstep planner alone plans from the start to the goal. Each phase's wall time is the
+median of --repeat runs; the machine is shared, so only large differences mean anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "terrain" / "littledog"
+OWN = ("flat,rocks1,logs1,flat", "flat,rocks1,logs1,rocks2")
+REAL = ("real:A,real:B,real:C,real:E", "real:A,real:B,real:C,rocks2")
+
+
+def walks_for(terrain, steps: int):
+    """Seven walks of about steps / 7 steps each, spread over the course's lanes and length."""
+    xmin, xmax, ymin, ymax = terrain.extent
+    span = (xmax - xmin) - 0.5
+    length = min(span, 4 * 0.027 * steps / 7 + 0.1)          # a crawl step moves about 2.7 cm
+    out = []
+    for k in range(7):
+        y = ymin + 0.15 + (ymax - ymin - 0.3) * k / 6
+        yaw = (-0.15, 0.0, 0.15)[k % 3]
+        x0 = xmin + 0.25 + (span - length) * (k % 4) / 3
+        out.append((x0, y, yaw, x0 + length, y + np.tan(yaw) * length))
+    return out
+
+
+def timed(fn, repeat):
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="trajlib bench plan", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=171, help="library size (default %(default)s, the paper's)")
+    ap.add_argument("--course", help="source course (default: four real boards if present, else the project's)")
+    ap.add_argument("--modified", help="the course with its last board replaced")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per phase; the median is printed")
+    args = ap.parse_args(argv)
+
+    from common.library import Library
+    from common.terrain import load_terrain
+    from planner.plan import PlanConfig, nominal_stance, plan_transferred
+    from planner.footsteps import FootstepPlanner, FootstepPlanError
+    from planner.synthetic import walking_library
+    from planner.transfer import transfer_library
+
+    real = SHARED.is_dir() and args.course is None
+    src_spec, new_spec = (args.course, args.modified) if args.course else (REAL if real else OWN)
+    if new_spec is None:
+        raise SystemExit("trajlib bench plan: --course needs --modified")
+    tdir = str(SHARED) if SHARED.is_dir() else None
+    source, modified = load_terrain(src_spec, tdir), load_terrain(new_spec, tdir)
+    t0 = time.perf_counter()
+    lib = walking_library(source, walks_for(source, args.steps), name="walks", skip_failed=True)
+    lib = Library(lib.steps[:args.steps], name=lib.name, terrain=src_spec)
+    build = time.perf_counter() - t0
+    xmin, xmax, ymin, ymax = modified.extent
+    y = 0.5 * (ymin + ymax)
+    start = nominal_stance(modified, xmin + 0.25, y, 0.0)
+    goal = (xmax - 0.25, y)
+    print(f"source {src_spec}, modified {new_spec}; library {len(lib)} steps (built in {build:.1f} s); "
+          f"start ({xmin + 0.25:.2f}, {y:.2f}), goal ({goal[0]:.2f}, {goal[1]:.2f}); "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+
+    t_fast, (transferred, rep) = timed(lambda: transfer_library(lib, source, modified), args.repeat)
+    t_ref, (ref_lib, _) = timed(lambda: transfer_library(lib, source, modified, method="reference"), args.repeat)
+    config = PlanConfig()
+    t_plan, res = timed(lambda: plan_transferred(transferred, modified, start, goal, config), args.repeat)
+    r = res.report
+    planner = FootstepPlanner(modified)
+    try:
+        t_fs, alone = timed(lambda: planner.plan(start, goal=goal, tolerance=config.tolerance), args.repeat)
+        fs = (f"{t_fs:8.3f}", f"{len(alone.steps)} planned steps, {alone.expansions} expansions")
+    except FootstepPlanError as e:
+        fs = ("  failed", str(e))
+
+    rows = [
+        ("transfer, fast matcher", f"{t_fast:8.3f}", f"{len(transferred)} of {len(lib)} steps matched"),
+        ("transfer, reference matcher", f"{t_ref:8.3f}",
+         f"{len(ref_lib)} matched; fast is {t_ref / max(t_fast, 1e-9):.1f} x faster"),
+        ("graph (edges by the footstep planner)", f"{r['timings_s']['graph']:8.3f}",
+         f"{r['graph']['nodes']} nodes, {r['graph']['edges']} edges, {r['graph']['plans_tried']} plans "
+         f"tried ({r['graph']['plans_failed']} failed)"),
+        ("search", f"{r['timings_s']['search']:8.3f}", f"{r['search_expansions']} expansions"),
+        ("graph + search", f"{r['timings_s']['graph'] + r['timings_s']['search']:8.3f}",
+         f"plan: {r['library_steps']} library steps, {r['planned_steps']} planned"),
+        ("footstep planner alone, start to goal", *fs),
+    ]
+    w = max(len(a) for a, _, _ in rows)
+    print(f"\n{'phase':<{w}}  {'wall s':>8}  result")
+    print("-" * (w + 40))
+    for a, b, c in rows:
+        print(f"{a:<{w}}  {b}  {c}")
+    print(f"\ngoals: transfer under 0.25 s and 10 x the reference matcher; graph + search under 2 s "
+          f"(t_plan as a whole {t_plan:.3f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
