@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test venv net lcmtypes bench clean
+.PHONY: demo test venv net lcmtypes bench libraries clean
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ test: venv net
 
 bench: venv net
 	$(BIN)/trajlib bench
+
+# Record the shipped demonstrations again (data/libraries; a few minutes, not part of `make test`).
+libraries: venv
+	$(BIN)/python -m tools.demonstrator build data/libraries
 
 # Regenerate the committed Python from lcmtypes/*.lcm (tests check they agree).
 lcmtypes: venv

@@ -18,7 +18,7 @@ from common.library import Library
 from common.terrain import HeightMap
 
 from .features import PCABasis, attach_features
-from .segment import MAX_GAP, SETTLE, SegmentReport, segment_log
+from .segment import MAX_GAP, SETTLE, SegmentReport, segment, segment_log
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +31,21 @@ def library_from_recording(log_path, terrain: HeightMap, terrain_spec: str, out=
     steps' features; write it to `out` when given. `provenance` (script, command, ...) goes
     into the metadata beside the recording's name and time span."""
     lib, report = segment_log(log_path, terrain=terrain_spec, name=name, max_gap=max_gap, settle=settle)
+    return _finish(lib, report, terrain, terrain_spec, out, basis, provenance, Path(log_path).name)
+
+
+def library_from_samples(samples, terrain: HeightMap, terrain_spec: str, out=None, *,
+                         name: str = "", source: str = "", basis: PCABasis | None = None,
+                         provenance: dict | None = None, max_gap: float = MAX_GAP,
+                         settle: float = SETTLE) -> tuple[Library, SegmentReport]:
+    """`library_from_recording` for the per-tick samples of an in-process run (the harness's
+    `record=True`, the look-ahead demonstrator's kept run) instead of a log file."""
+    lib, report = segment(samples, name=name, terrain=terrain_spec, source=source,
+                          max_gap=max_gap, settle=settle)
+    return _finish(lib, report, terrain, terrain_spec, out, basis, provenance, source or name)
+
+
+def _finish(lib, report, terrain, terrain_spec, out, basis, provenance, what):
     n = attach_features(lib, terrain, basis)
     if n < len(lib):
         report.warnings.append(f"{len(lib) - n} steps have no height feature: their window leaves {terrain.name}")
@@ -41,5 +56,5 @@ def library_from_recording(log_path, terrain: HeightMap, terrain_spec: str, out=
     lib.meta["segmentation"]["warnings"] = list(report.warnings)
     if out is not None:
         lib.save(out)
-        log.info("wrote %s: %d steps from %s", out, len(lib), Path(log_path).name)
+        log.info("wrote %s: %d steps from %s", out, len(lib), what)
     return lib, report

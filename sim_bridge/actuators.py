@@ -24,6 +24,7 @@ ignored; frames for ids not in the table are counted and ignored; frames to the 
 
 from __future__ import annotations
 
+import copy
 from collections import Counter
 from dataclasses import dataclass
 
@@ -80,6 +81,17 @@ class ActuatorBank:
         self._active = np.zeros(self.n)
         self._active_dirty = True
         self._tmp = np.zeros(self.n)
+
+    # -- save and restore ------------------------------------------------------------
+
+    def snapshot(self) -> dict:
+        """The firmware's whole state (set-points, gains, modes, zero offsets, time-outs,
+        counters, the fault RNG) as a copy, for `restore`; the table is shared, not copied."""
+        return copy.deepcopy(self.__dict__, {id(self.table): self.table})
+
+    def restore(self, snap: dict):
+        """Back to the state `snapshot` took (the snapshot stays usable again)."""
+        self.__dict__.update(copy.deepcopy(snap, {id(snap["table"]): snap["table"]}))
 
     # -- helpers -------------------------------------------------------------------
 

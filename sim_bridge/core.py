@@ -184,6 +184,27 @@ class SimCore:
         self._next_output = min(mocap.next_sample_time(), mocap.next_due_time(),
                                 self._next_state * self.state_period if self.record_states else math.inf)
 
+    # -- save and restore ------------------------------------------------------------
+
+    def snapshot(self) -> dict:
+        """The simulator's whole state: the world (MuJoCo's integration state and the contact
+        patches), the emulated actuator firmware, the mocap emulator (its queue and RNG), the
+        step counter and the outputs not yet taken. `restore` goes back to it, as often as
+        wanted; from there the run repeats bit for bit."""
+        return dict(world=self.world.save_state(), actuators=self.actuators.snapshot(),
+                    mocap=self.mocap.snapshot(), steps=self.steps, next_state=self._next_state,
+                    states=list(self._states), mocap_out=list(self._mocap_out),
+                    next_output=self._next_output)
+
+    def restore(self, snap: dict):
+        """Back to a `snapshot` of this core."""
+        self.world.restore_state(snap["world"])
+        self.actuators.restore(snap["actuators"])
+        self.mocap.restore(snap["mocap"])
+        self.steps, self._next_state = snap["steps"], snap["next_state"]
+        self._states, self._mocap_out = list(snap["states"]), list(snap["mocap_out"])
+        self._next_output = snap["next_output"]
+
     def pop_mocap(self) -> list:
         out, self._mocap_out = self._mocap_out, []
         return out

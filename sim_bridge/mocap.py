@@ -13,6 +13,7 @@ the SIM_STATE of that instant; in-process it defaults to sim-time microseconds).
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections import deque
@@ -53,6 +54,15 @@ class MocapEmulator:
         self._queue: deque = deque()
         self._drop_left = 0
         self.sampled = self.dropped = self.sent = 0
+
+    def snapshot(self) -> dict:
+        """The emulator's state (sample clock, queued packets, drop-out run, RNG, counters) as a
+        copy, for `restore`."""
+        return copy.deepcopy(self.__dict__, {id(self.cfg): self.cfg, id(self.frame): self.frame})
+
+    def restore(self, snap: dict):
+        """Back to the state `snapshot` took (the snapshot stays usable again)."""
+        self.__dict__.update(copy.deepcopy(snap, {id(snap["cfg"]): snap["cfg"], id(snap["frame"]): snap["frame"]}))
 
     def next_due_time(self) -> float:
         """Sim time at which the oldest queued packet is due (inf when none is queued)."""

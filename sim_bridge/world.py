@@ -328,6 +328,33 @@ class World:
         self.held = hold
         self._hold_qpos = self.data.qpos.copy()
 
+    def save_state(self) -> dict:
+        """Everything that decides how the world goes on from here: MuJoCo's integration state
+        (mj_getState, mjSTATE_INTEGRATION: time, qpos, qvel, warm start, applied forces, the
+        patches' mocap positions), the body positions the next step's patch placement reads
+        (MuJoCo leaves them one step behind qpos), the patch columns' heights (they live in
+        the model), the torque and the hold. For `restore_state`; restoring repeats a run
+        bit for bit."""
+        mj = self._mj
+        sig = mj.mjtState.mjSTATE_INTEGRATION
+        mjstate = np.empty(mj.mj_stateSize(self.model, sig))
+        mj.mj_getState(self.model, self.data, mjstate, sig)
+        return dict(mjstate=mjstate, xpos=self.data.xpos.copy(),
+                    patch_z=self.model.geom_pos[self._patch_geoms, 2].copy(),
+                    pcells=list(self._pcells), tau=self.tau.copy(), held=self.held,
+                    hold_qpos=None if self._hold_qpos is None else self._hold_qpos.copy())
+
+    def restore_state(self, saved: dict):
+        """Put the world back where `save_state` found it (the same World: same model)."""
+        mj = self._mj
+        mj.mj_setState(self.model, self.data, saved["mjstate"], mj.mjtState.mjSTATE_INTEGRATION)
+        self.data.xpos[:] = saved["xpos"]
+        self.model.geom_pos[self._patch_geoms, 2] = saved["patch_z"]
+        self._pcells = list(saved["pcells"])
+        self.set_torque(saved["tau"].copy())
+        self.held = saved["held"]
+        self._hold_qpos = None if saved["hold_qpos"] is None else saved["hold_qpos"].copy()
+
     def release(self):
         if self.held:
             self.held = False

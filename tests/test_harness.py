@@ -77,3 +77,32 @@ def test_recording_leaves_one_sample_per_tick_for_segmentation():
     assert np.allclose(s.q, h.last_input.q) and np.allclose(s.body_pos, h.last_input.body.pos)
     lib, report = h.recording()
     assert len(lib) == 0 and report.samples == len(h.samples)     # standing only: no swing
+
+
+def test_restoring_a_snapshot_repeats_the_run_bit_for_bit():
+    # Walking over rocks: contacts, the moving contact patches, the firmware's PD, the mocap
+    # queue and the crawl's plan all carry state across the snapshot.
+    import numpy as np
+    h = Harness("rocks1,flat", start=(0.2, None, 0.0), record=True)
+
+    def run(seconds):
+        trace = []
+        for _ in range(int(round(seconds / 0.01))):
+            h.tick((0.06, 0.0, 0.0))
+            s = h.sim.world.state()
+            trace.append(np.r_[s.time, s.pos, s.quat, s.q])
+        return np.array(trace)
+
+    run(2.0)
+    snap = h.snapshot()
+    n = len(h.samples)
+    first = run(3.0)
+    steps = h.core.gait.steps_done
+    h.restore(snap)
+    assert len(h.samples) == n and abs(h.sim.time - (first[0, 0] - 0.01)) < 1e-9
+    second = run(3.0)
+    assert steps >= 3                              # it walked: the snapshot was taken mid-walk
+    assert np.array_equal(first, second)
+    assert h.core.gait.steps_done == steps and len(h.samples) == n + len(first)
+    h.restore(snap)                                # a snapshot can be restored again
+    assert np.array_equal(run(1.0), first[:100])

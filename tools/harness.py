@@ -22,6 +22,8 @@ set-points), so that a walk can be cut into a library of recorded steps (`record
 
 from __future__ import annotations
 
+import copy
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -111,6 +113,32 @@ class PlayResult:
     body_trace: np.ndarray = field(repr=False)     # (n, 4): t, x, y, z
 
 
+_LOCKS = {type(threading.Lock()): threading.Lock, type(threading.RLock()): threading.RLock}
+
+
+class CopyableInputs(Inputs):
+    """executor.inputs.Inputs that copy.deepcopy can copy: a lock guards the state between
+    the bus thread and the loop, it is not state, so a copy gets a fresh one (the harness has
+    one thread; executor/inputs.py could give Inputs this __deepcopy__ itself)."""
+
+    def __deepcopy__(self, memo):
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        for k, v in vars(self).items():
+            fresh = _LOCKS.get(type(v))
+            setattr(new, k, fresh() if fresh is not None else copy.deepcopy(v, memo))
+        return new
+
+
+@dataclass(frozen=True)
+class HarnessSnapshot:
+    """A saved state of a Harness (Harness.snapshot); restore it with Harness.restore."""
+    sim: dict                  # SimCore.snapshot()
+    objects: tuple = field(repr=False)   # copies: driver, estimator, inputs, executor core, last input, pose
+    seq: int = 0               # JOINT_COMMAND sequence number
+    n_samples: int = 0         # samples recorded when it was taken
+
+
 class Harness:
     """SimCore + driver core + mocap estimator + executor core, stepped together."""
 
@@ -137,7 +165,7 @@ class Harness:
         config = executor or ExecutorConfig()
         warm_up(config, self.terrain)
         self.core = ExecutorCore(config, terrain=self.terrain)
-        self.inputs = Inputs()
+        self.inputs = CopyableInputs()
         self.last_input = None          # the TickInput of the latest tick
         self.record = record
         self.last_compute = 0.0         # s the core took in the latest tick (wall clock)
@@ -146,6 +174,31 @@ class Harness:
         self._pose = None
         self._seq = 0
         self._start_driver()
+
+    # -- save and restore ------------------------------------------------------------
+
+    def snapshot(self) -> "HarnessSnapshot":
+        """The whole loop's state: the simulator core's (SimCore.snapshot), copies of the
+        driver core, the mocap estimator, the executor's input builder and core, and how many
+        samples were recorded. `restore` goes back to it, as often as wanted; from there the
+        same inputs give the same run bit for bit (the look-ahead demonstrator tries steps
+        this way and rolls back the ones that fail)."""
+        return HarnessSnapshot(self.sim.snapshot(), self._copies(self.driver, self.estimator, self.inputs,
+                                                                 self.core, self.last_input, self._pose),
+                               self._seq, len(self.samples))
+
+    def restore(self, snap: "HarnessSnapshot"):
+        """Back to `snap` (taken by this harness); samples recorded since are dropped."""
+        self.sim.restore(snap.sim)
+        (self.driver, self.estimator, self.inputs, self.core, self.last_input,
+         self._pose) = self._copies(*snap.objects)
+        self._seq = snap.seq
+        del self.samples[snap.n_samples:]
+
+    def _copies(self, *objects):
+        # The terrain and the robot model are read-only and large: shared, not copied.
+        memo = {id(self.terrain): self.terrain, id(self.core.model): self.core.model}
+        return copy.deepcopy(objects, memo)
 
     # -- plumbing ------------------------------------------------------------------
 

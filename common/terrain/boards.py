@@ -65,12 +65,16 @@ def rocks_board(seed: int = 0, resolution=DEFAULT_RESOLUTION, n_rocks: int = 45)
     return _generated(x, y, z, f"rocks{seed}", "rocks_board", resolution, seed=int(seed), n_rocks=n_rocks)
 
 
-def logs_board(seed: int = 0, resolution=DEFAULT_RESOLUTION, n_logs: int | None = None) -> HeightMap:
+def logs_board(seed: int = 0, resolution=DEFAULT_RESOLUTION, n_logs: int | None = None,
+               stones: int = 0) -> HeightMap:
     """Cylindrical logs lying across the course (roughly along y), 2-5 cm high.
 
     Logs of radius 3-5 cm are partly sunk into the board, spaced evenly along x with
     jitter and turned up to about 7 degrees off the y axis. The first and last 3 cm of
-    the board stay flat, so a log never runs into a neighbouring board.
+    the board stay flat, so a log never runs into a neighbouring board. `stones` rounded
+    stones 1-3 cm high (drawn after the logs, so 0 gives the board without them) lie
+    between and on the logs: a log looks the same all along its length, and the stones
+    tell one place along it from another.
     """
     rng = np.random.default_rng(seed)
     x, y, (X, Y) = _board_grid(resolution)
@@ -87,7 +91,19 @@ def logs_board(seed: int = 0, resolution=DEFAULT_RESOLUTION, n_logs: int | None 
         d = (X - xc) * np.cos(yaw) - (Y - BOARD_SIZE / 2) * np.sin(yaw)
         top = (h - r) + np.sqrt(np.clip(r * r - d * d, 0.0, None))
         np.maximum(z, np.where(np.abs(d) < r, top, 0.0), out=z)
-    return _generated(x, y, z, f"logs{seed}", "logs_board", resolution, seed=int(seed), n_logs=n)
+    extra = {}
+    if stones:
+        logs = z.copy()
+        for _ in range(int(stones)):
+            cx, cy = rng.uniform(margin / 2, BOARD_SIZE - margin / 2), rng.uniform(0.0, BOARD_SIZE)
+            a, b = rng.uniform(0.015, 0.035, size=2)
+            h = rng.uniform(0.01, 0.03)
+            u, v = (X - cx) / a, (Y - cy) / b
+            # A stone sits on the log or the board under its centre (never on another stone).
+            base = float(logs[int(round(cy / BOARD_SIZE * (y.size - 1))), int(round(cx / BOARD_SIZE * (x.size - 1)))])
+            np.maximum(z, base + h * np.sqrt(np.clip(1.0 - u * u - v * v, 0.0, None)) * (u * u + v * v < 1), out=z)
+        extra["stones"] = int(stones)
+    return _generated(x, y, z, f"logs{seed}", "logs_board", resolution, seed=int(seed), n_logs=n, **extra)
 
 
 def steps_board(seed: int = 0, resolution=DEFAULT_RESOLUTION, n_steps: int | None = None) -> HeightMap:
@@ -127,6 +143,11 @@ SHIPPED_BOARDS: dict[str, tuple[Callable[..., HeightMap], dict]] = {
     "logs1": (logs_board, {"seed": 1}),
     "steps1": (steps_board, {"seed": 1}),
     "slope1": (slope_board, {"grade": 0.1}),
+    # Harder boards, on which the plain crawl falls: the shipped demonstrations' terrains.
+    "rocks3_dense": (rocks_board, {"seed": 3, "n_rocks": 90}),
+    "rocks4_dense": (rocks_board, {"seed": 4, "n_rocks": 90}),
+    "logs2_stones": (logs_board, {"seed": 2, "n_logs": 5, "stones": 60}),
+    "logs3_stones": (logs_board, {"seed": 3, "n_logs": 5, "stones": 60}),
 }
 
 
