@@ -354,10 +354,14 @@ class PlaybackState(ModeState):
                 return
         lib = self.library
         if lib.goal is not None and self.index == len(lib) - 1:
-            d = float(np.hypot(*(inp.body.pos[:2] - np.asarray(lib.goal, float)[:2])))
+            # The planner's goal region holds the stance's centre (the feet), not the body,
+            # which the crawl shifts over each support triangle.
+            centre = feet_world(inp.q, inp.body, c.model)[:, :2].mean(axis=0)
+            d = float(np.hypot(*(centre - np.asarray(lib.goal, float)[:2])))
             if d <= lib.goal_tolerance:
                 self.goal_reached = True
-                self._finish(M.MODE_STAND, f"goal reached: plan {lib.plan_id}, body {d:.3f} m from the goal")
+                self._finish(M.MODE_STAND, f"goal reached: plan {lib.plan_id}, stance centre {d:.3f} m "
+                             f"from the goal")
             else:
                 self._finish(M.MODE_STAND, f"plan {lib.plan_id} ended {d:.3f} m from the goal "
                              f"(tolerance {lib.goal_tolerance:g} m)")

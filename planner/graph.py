@@ -33,7 +33,7 @@ class GraphConfig:
     max_gap: float = 2.0                # sum of foot distances beyond which no edge is tried, m
     goal_gap: float = 0.8               # the goal is tried from every node this near it (same metric)
     edge_expansions: int = 400          # footstep-planner budget per edge
-    edge_time: float = 0.25             # s per edge
+    edge_time: float = 1.0              # s per edge: a bound for a stalled machine; expansions bind first
 
 
 @dataclass
