@@ -46,7 +46,7 @@ from common.library import Library, Step
 from common.terrain import HeightMap
 
 from .features import (GRID, FeatureGrid, PCABasis, PlannerError, check_map, raw_window,
-                       stored_grid, window_inside)
+                       stored_grid, window_inside, window_points)
 
 log = logging.getLogger(__name__)
 
@@ -218,15 +218,16 @@ def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = Candid
         log.warning("xy_step %g is not commensurate with the feature spacing %g: the fast matcher "
                     "samples every window directly (still exact, not faster)", spec.xy_step, grid.spacing)
 
+    sampler = _Sampler(hm)
+
     def block(yaw):
         a, b, x, y = lattice(hm, spec, yaw, grid)
         if len(a) == 0:
             return CandidateBlock(float(yaw), a, b, x, y, np.zeros(0), np.zeros((0, basis.k)))
         if sub is None:
-            W = raw_window(hm, x, y, yaw, grid)
+            out = _windows(sampler, x, y, yaw, grid) @ kernels
         else:
-            W = _lattice_windows(hm, spec, yaw, a, b, sub, grid)
-        out = W @ kernels
+            out = _lattice_products(hm, sampler, spec, yaw, a, b, sub, grid, kernels)
         mean = out[:, -1]
         proj = out[:, :-1] - mean[:, None] * c_ones - c_mu
         return CandidateBlock(float(yaw), a, b, x, y, mean.copy(), proj)
@@ -247,58 +248,102 @@ def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = Candid
             yield blk
 
 
-def _sampler(hm: HeightMap):
+#: Points per pass of the bilinear sampler and windows per matrix product: small enough
+#: that the temporaries stay in the cache, large enough that NumPy's per-call cost is small.
+SAMPLE_CHUNK = 1 << 14
+#: Kept small also because OpenBLAS runs products this small on the calling thread: larger
+#: ones spawn its own threads, which contend with the matcher's and cost several times the CPU.
+WINDOW_CHUNK = 64
+
+
+class _Sampler:
     """HeightMap.height, or for a regular grid the same bilinear formula without its fix-ups.
 
     Both interpolate between the same four samples with the same weights; on a regular
-    axis (every board and course the project makes) the results agree to ~1e-14 m, and
-    the lean form is about a third faster on the millions of points of the fast matcher.
+    axis (every board and course the project makes) the results agree to ~1e-14 m. The
+    lean form works in chunks of SAMPLE_CHUNK points, whose temporaries stay in the
+    cache, and the rotated grids of the fast matcher give it fractional indices directly
+    (`at`): several times faster than `height` on the millions of points of the fast
+    matcher and of refinement.
     """
-    x, y = hm.x, hm.y
-    nx, ny = x.size, y.size
-    dx, dy = (x[-1] - x[0]) / (nx - 1), (y[-1] - y[0]) / (ny - 1)
-    regular = (np.max(np.abs(x - (x[0] + dx * np.arange(nx)))) < 1e-9 * dx
-               and np.max(np.abs(y - (y[0] + dy * np.arange(ny)))) < 1e-9 * dy)
-    if not regular:
-        return hm.height
-    zf = hm.z.ravel()
-    x0, y0, idx, idy = x[0], y[0], 1.0 / dx, 1.0 / dy
 
-    def height(X, Y):
-        fx = (np.clip(X, x[0], x[-1]) - x0) * idx
-        fy = (np.clip(Y, y[0], y[-1]) - y0) * idy
+    def __init__(self, hm: HeightMap):
+        x, y = hm.x, hm.y
+        self.hm, self.nx, self.ny = hm, x.size, y.size
+        self.x0, self.y0 = float(x[0]), float(y[0])
+        dx, dy = (x[-1] - x[0]) / (self.nx - 1), (y[-1] - y[0]) / (self.ny - 1)
+        self.idx, self.idy = 1.0 / dx, 1.0 / dy
+        self.regular = bool(np.max(np.abs(x - (x[0] + dx * np.arange(self.nx)))) < 1e-9 * dx
+                            and np.max(np.abs(y - (y[0] + dy * np.arange(self.ny)))) < 1e-9 * dy)
+        self.zf = hm.z.ravel()
+
+    def __call__(self, X, Y) -> np.ndarray:
+        """Heights at world (X, Y) (arrays broadcast)."""
+        if not self.regular:
+            return self.hm.height(X, Y)
+        X, Y = np.broadcast_arrays(np.asarray(X, dtype=float), np.asarray(Y, dtype=float))
+        shape = X.shape
+        X, Y = X.ravel(), Y.ravel()
+        out = np.empty(X.size)
+        for k in range(0, X.size, SAMPLE_CHUNK):
+            sl = slice(k, k + SAMPLE_CHUNK)
+            fx = np.subtract(X[sl], self.x0)
+            fx *= self.idx
+            fy = np.subtract(Y[sl], self.y0)
+            fy *= self.idy
+            self.at(fx, fy, out[sl])
+        return out.reshape(shape)
+
+    def at(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:
+        """Heights at fractional indices (fx along x, fy along y; overwritten) into `out`."""
+        nx, ny, zf = self.nx, self.ny, self.zf
+        # Clamped to the map like `height` (np.maximum / np.minimum: np.clip's wrapper
+        # costs more than the arithmetic on a chunk).
+        np.maximum(fx, 0.0, out=fx)
+        np.minimum(fx, nx - 1, out=fx)
+        np.maximum(fy, 0.0, out=fy)
+        np.minimum(fy, ny - 1, out=fy)
         ix = np.minimum(fx.astype(np.intp), nx - 2)
-        iy = np.minimum(fy.astype(np.intp), ny - 2)
+        k = np.minimum(fy.astype(np.intp), ny - 2)
         fx -= ix
-        fy -= iy
-        k = iy * nx + ix
+        fy -= k
+        k *= nx
+        k += ix
         lo = zf[k]
-        lo += (zf[k + 1] - lo) * fx
-        k += nx
+        k += 1
         hi = zf[k]
-        hi += (zf[k + 1] - hi) * fx
         hi -= lo
-        hi *= fy
-        hi += lo
-        return hi
-    return height
+        hi *= fx
+        lo += hi
+        k += nx
+        up = zf[k]
+        k -= 1
+        hi = zf[k]
+        up -= hi
+        up *= fx
+        up += hi
+        up -= lo
+        up *= fy
+        np.add(up, lo, out=out)
 
 
-def _lattice_windows(hm, spec, yaw, a, b, sub, grid):
-    """Raw windows (len(a), n) of lattice candidates, from the map resampled at g along yaw.
 
-    The grid point (kx, ky) is at centre + R(yaw) (kx, ky) g; candidate (a, b) takes the
-    points (a m + i q - ox, b m + j q - oy). Only grid points on the map are sampled
-    (a valid window never reaches beyond it).
+def _windows(sampler, x, y, yaw, grid: FeatureGrid):
+    """`raw_window` through `sampler`: heights (*frames, ny * nx) of the windows at (x, y, yaw)."""
+    X, Y = window_points(x, y, yaw, grid)
+    return sampler(X, Y).reshape(*X.shape[:-2], grid.size)
+
+
+def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1):
+    """Z[ky - ky0, kx - kx0]: the map sampled at centre + R(yaw) (kx, ky) g where on the map.
+
+    Rows are sampled in bands of about SAMPLE_CHUNK points, each over the smallest range
+    of kx holding the on-map points of all its rows (a few points beyond the map get the
+    clamped edge height; no valid window uses them); the rest of Z stays zero.
     """
-    q, m = sub
-    g = grid.spacing / q
-    ox, oy = q * (grid.nx - 1) // 2, q * (grid.ny - 1) // 2
     xmin, xmax, ymin, ymax = hm.extent
     xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
-    a0, b0 = int(a.min()), int(b.min())
-    kx0, kx1 = a0 * m - ox, int(a.max()) * m + ox
-    ky = np.arange(b0 * m - oy, int(b.max()) * m + oy + 1)
+    ky = np.arange(ky0, ky1 + 1)
     c, s = np.cos(yaw), np.sin(yaw)
     eta = ky * g
     # Per row of the grid, the range of kx on the map: x and y each bound xi by a slab.
@@ -312,15 +357,49 @@ def _lattice_windows(hm, spec, yaw, a, b, sub, grid):
         lo = np.maximum(lo, np.minimum(e1, e2))
         hi = np.minimum(hi, np.maximum(e1, e2))
     lo, hi = np.ceil(lo - 1e-9).astype(np.intp), np.floor(hi + 1e-9).astype(np.intp)
-    count = np.maximum(hi - lo + 1, 0)
-    rows = np.repeat(np.arange(len(ky)), count)
-    cols = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + np.repeat(lo, count)
-    xi = cols * g
-    er = eta[rows]
     Z = np.zeros((len(ky), kx1 - kx0 + 1))
-    Z[rows, cols - kx0] = _sampler(hm)(xc + c * xi - s * er, yc + s * xi + c * er)
+    width = max(int(np.max(hi - lo + 1, initial=1)), 1)
+    band = max(1, SAMPLE_CHUNK // width)
+    for r0 in range(0, len(ky), band):
+        r1 = min(r0 + band, len(ky))
+        on = hi[r0:r1] >= lo[r0:r1]
+        if not on.any():
+            continue
+        t0, t1 = int(lo[r0:r1][on].min()), int(hi[r0:r1][on].max())
+        xi = np.arange(t0, t1 + 1) * g
+        er = eta[r0:r1, None]
+        out = Z[r0:r1, t0 - kx0:t1 - kx0 + 1]
+        if sampler.regular:
+            # Fractional map indices are affine in (kx, ky): one pass each.
+            fx = (xc - sampler.x0 + c * xi) * sampler.idx + (-s * sampler.idx) * er
+            fy = (yc - sampler.y0 + s * xi) * sampler.idy + (c * sampler.idy) * er
+            sampler.at(fx, fy, out)
+        else:
+            out[...] = sampler(xc + c * xi - s * er, yc + s * xi + c * er)
+    return Z
+
+
+def _lattice_products(hm, sampler, spec, yaw, a, b, sub, grid, kernels):
+    """Raw windows of lattice candidates times `kernels`: (len(a), kernels.shape[1]).
+
+    The map is resampled once at g along yaw: the grid point (kx, ky) is at centre +
+    R(yaw) (kx, ky) g, and candidate (a, b) takes the points (a m + i q - ox, b m + j q - oy),
+    a strided sub-array. Windows are copied out WINDOW_CHUNK at a time and multiplied
+    while they are in the cache.
+    """
+    q, m = sub
+    g = grid.spacing / q
+    ox, oy = q * (grid.nx - 1) // 2, q * (grid.ny - 1) // 2
+    a0, b0 = int(a.min()), int(b.min())
+    Z = _rotated_grid(hm, sampler, yaw, g, a0 * m - ox, int(a.max()) * m + ox,
+                      b0 * m - oy, int(b.max()) * m + oy)
     view = sliding_window_view(Z, ((grid.ny - 1) * q + 1, (grid.nx - 1) * q + 1))[:, :, ::q, ::q]
-    return view[(b - b0) * m, (a - a0) * m].reshape(len(a), grid.size)
+    rows, cols = (b - b0) * m, (a - a0) * m
+    out = np.empty((len(a), kernels.shape[1]))
+    for k in range(0, len(a), WINDOW_CHUNK):
+        sl = slice(k, k + WINDOW_CHUNK)
+        np.matmul(view[rows[sl], cols[sl]].reshape(-1, grid.size), kernels, out=out[sl])
+    return out
 
 
 CANDIDATE_METHODS: dict[str, Callable] = {"reference": reference_candidates, "fast": fast_candidates}
@@ -345,7 +424,8 @@ def step_features(steps: Sequence[Step], source: HeightMap | None, basis: PCABas
     A step's stored feature (library format version 2) is used when `stored`, the grid it
     was sampled on, is the basis's grid; otherwise the feature is sampled from `source`,
     the terrain the step was recorded on."""
-    out = []
+    out: list = []
+    sample = []                     # (index in out, frame): features to sample from `source`
     for k, st in enumerate(steps):
         try:
             fr = stance_frame(st.start_feet)
@@ -358,12 +438,19 @@ def step_features(steps: Sequence[Step], source: HeightMap | None, basis: PCABas
         if source is None:
             out.append("no stored height feature for the basis's grid, and no source terrain given")
             continue
-        if not bool(window_inside(source, fr.x, fr.y, fr.yaw, basis.grid)):
-            out.append("its window leaves the source terrain")
-            continue
-        w = raw_window(source, fr.x, fr.y, fr.yaw, basis.grid)
-        m = float(w.mean())
-        out.append(StepFeature(fr, m, basis.project(w - m)))
+        out.append(None)
+        sample.append((len(out) - 1, fr))
+    if sample:
+        # All windows in one sampling call and one product: per step they cost more in calls
+        # than in arithmetic.
+        x, y, yaw = (np.array([getattr(fr, a) for _, fr in sample]) for a in ("x", "y", "yaw"))
+        inside = window_inside(source, x, y, yaw, basis.grid)
+        w = raw_window(source, x[inside], y[inside], yaw[inside], basis.grid)
+        m = w.mean(axis=1)
+        proj = iter(basis.project(w - m[:, None]))
+        means = iter(m)
+        for (k, fr), ok in zip(sample, inside):
+            out[k] = StepFeature(fr, float(next(means)), next(proj)) if ok else "its window leaves the source terrain"
     return out
 
 
@@ -400,6 +487,7 @@ def best_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock],
     """
     S = np.array([f.proj for f in feats]).reshape(len(feats), -1)
     S2 = np.einsum("ij,ij->i", S, S)
+    S_2 = -2.0 * S
     fx = np.array([f.frame.x for f in feats])
     fy = np.array([f.frame.y for f in feats])
     fyaw = np.array([f.frame.yaw for f in feats])
@@ -413,16 +501,21 @@ def best_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock],
             if progress:
                 progress(bi)
             continue
-        D = _sq_dist_fast(S, S2, blk.proj)
+        # |p|^2 - 2 s.p: |s|^2 is the same along a row, so it is added to the minima only
+        # (two passes over the large array fewer).
+        D = S_2 @ blk.proj.T
+        D += np.einsum("ij,ij->i", blk.proj, blk.proj)[None, :]
         # Candidates tied with each row's minimum; the one nearest the step's frame wins.
         # Rows with a single minimum (rough ground) need no more than the argmin.
         j = D.argmin(axis=1)
         i = np.arange(len(feats))
-        dk = D[i, j]
-        tied_rows = np.flatnonzero((D <= (dk + TIE_ABS + TIE_REL * dk)[:, None]).sum(axis=1) > 1)
+        dmin = D[i, j]
+        dk = np.maximum(dmin + S2, 0.0)
+        lim = dmin + TIE_ABS + TIE_REL * dk
+        tied_rows = np.flatnonzero(np.count_nonzero(D <= lim[:, None], axis=1) > 1)
         c = j.copy()
         for r in tied_rows:
-            cand = np.flatnonzero(D[r] <= dk[r] + TIE_ABS + TIE_REL * dk[r])
+            cand = np.flatnonzero(D[r] <= lim[r])
             t = _tie_metric(fx[r], fy[r], fyaw[r], blk.x[cand], blk.y[cand], blk.yaw)
             c[r] = cand[int(np.argmin(t))]
         tk = _tie_metric(fx, fy, fyaw, blk.x[c], blk.y[c], blk.yaw)
@@ -499,10 +592,11 @@ def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABas
     S = np.array([feats[i].proj for i, _ in matches])
     h = np.tile([spec.xy_step / 2, spec.xy_step / 2, spec.yaw_step / 2], (n, 1))
     moves = np.vstack([np.eye(3), -np.eye(3)])                          # (6, 3)
+    sampler = _Sampler(hm)
     for _ in range(iterations):
         T = P[:, None, :] + moves[None, :, :] * h[:, None, :]            # (n, 6, 3)
         ok = window_inside(hm, T[..., 0], T[..., 1], T[..., 2], grid) & (np.abs(T[..., 2]) <= spec.yaw_limit + 1e-12)
-        w = raw_window(hm, T[..., 0], T[..., 1], T[..., 2], grid)       # (n, 6, size)
+        w = _windows(sampler, T[..., 0], T[..., 1], T[..., 2], grid)    # (n, 6, size)
         proj = basis.project(w - w.mean(axis=-1, keepdims=True))
         d = np.einsum("ijk,ijk->ij", proj - S[:, None, :], proj - S[:, None, :])
         d[~ok] = np.inf
@@ -512,7 +606,7 @@ def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABas
         P[improve] = T[np.arange(n), j][improve]
         score[improve] = dj[improve]
         h[~improve] /= 2
-    w = raw_window(hm, P[:, 0], P[:, 1], P[:, 2], grid)
+    w = _windows(sampler, P[:, 0], P[:, 1], P[:, 2], grid)
     means = w.mean(axis=-1)
     return [Match(float(P[i, 0]), float(P[i, 1]), float(P[i, 2]), float(score[i]), float(means[i]))
             for i in range(n)]
