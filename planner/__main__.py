@@ -248,6 +248,10 @@ def _source_library(args, terrain):
     if args.transferred:
         steps = [s for lib in libs for s in lib.steps]
         return Library(steps, name="+".join(Path(p).stem for p in args.library), terrain=terrain.name), terrain
+    from .plan import combine_libraries, has_features
+    combined = combine_libraries(libs, "+".join(Path(p).stem for p in paths))
+    if has_features(combined) and not args.source_terrain:
+        return combined, None                   # stored features: no source terrain needed
     specs = {args.source_terrain or lib.terrain for lib in libs}
     if "" in specs or None in specs:
         raise PlannerError("a library does not say which terrain it was recorded on; give --source-terrain")

@@ -9,6 +9,7 @@ the path and every planned step between them, in order.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 import zlib
@@ -163,6 +164,30 @@ def plan_from_library(library: Library, source: HeightMap, terrain: HeightMap, s
                            {"transfer": dt})
     res.report["transfer"] = {"matched": len(transferred), "of": len(library)}
     return res
+
+
+def combine_libraries(libraries, name: str | None = None) -> Library:
+    """Several libraries as one source library (the paper's seven demonstrations on two
+    terrains). Their steps' stored height features (library format 2) let transfer do
+    without the terrains they were recorded on; the features must come from one basis."""
+    libraries = list(libraries)
+    infos = {json.dumps({k: lib.feature_info.get(k) for k in ("grid", "basis")}, sort_keys=True)
+             for lib in libraries if lib.feature_info}
+    if len(infos) > 1:
+        raise PlanError("the libraries' stored features come from different grids or PCA bases: "
+                        "transfer them one by one")
+    terrains = sorted({lib.terrain for lib in libraries})
+    return Library([s for lib in libraries for s in lib.steps],
+                   name=name or "+".join(lib.name for lib in libraries if lib.name),
+                   terrain=terrains[0] if len(terrains) == 1 else "",
+                   source=",".join(lib.source for lib in libraries if lib.source),
+                   meta={"libraries": [lib.name for lib in libraries], "terrains": terrains},
+                   feature_info=next((lib.feature_info for lib in libraries if lib.feature_info), None))
+
+
+def has_features(library: Library) -> bool:
+    """Every step carries its height feature: transfer needs no source terrain."""
+    return len(library) > 0 and all(s.feature is not None for s in library.steps)
 
 
 def start_stance_from_state(q, body: Pose) -> np.ndarray:

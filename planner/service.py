@@ -103,7 +103,7 @@ class PlannerService:
         if key not in self._transferred:
             from .transfer import transfer_library
             t0 = time.perf_counter()
-            lib, report = transfer_library(self.library, self.source or self.terrain, self.terrain, self.basis)
+            lib, report = transfer_library(self.library, self.source, self.terrain, self.basis)
             self.transfer_s = time.perf_counter() - t0
             self._transferred[key] = lib
         return self._transferred[key]
