@@ -37,6 +37,7 @@ class ServiceConfig:
     state_timeout: float = 0.5          # JOINT_STATE / BODY_POSE older than this: no start stance, s
     resend_period: float = 0.5          # PLAN again until the executor reports its id, s
     resend_for: float = 30.0            # ... for at most this long, s
+    transfer_threshold: float | None = None     # planner.transfer's default when None
     plan: PlanConfig = field(default_factory=PlanConfig)
 
 
@@ -103,7 +104,8 @@ class PlannerService:
         if key not in self._transferred:
             from .transfer import transfer_library
             t0 = time.perf_counter()
-            lib, report = transfer_library(self.library, self.source, self.terrain, self.basis)
+            lib, report = transfer_library(self.library, self.source, self.terrain, self.basis,
+                                           threshold=self.cfg.transfer_threshold)
             self.transfer_s = time.perf_counter() - t0
             self._transferred[key] = lib
         return self._transferred[key]

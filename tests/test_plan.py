@@ -119,3 +119,26 @@ def test_no_step_left_after_transfer_is_a_clear_failure(walks):
                           transfer_kw={"threshold": 0.0})
     with pytest.raises(PlanError, match="off the map"):
         plan_transferred(Library([]), other, nominal_stance(other, 0.25, Y, 0.0), (3.0, Y))
+
+
+def test_the_planner_service_fails_with_the_reason_and_never_a_plan():
+    """The process's core: a library nothing of which matches, a goal off the map, a
+    malformed goal, no fresh state: each an outcome or error that says why."""
+    from lcmtypes import goal_t
+    from planner.service import FAILED, PlannerService, ServiceConfig
+    from tools.goal import goal_message
+    flat = load_terrain("flat,flat")
+    walks = walking_library(flat, [(0.25, Y, 0.0, 0.6, Y)], name="flat walk")
+    other = load_terrain("steps1,steps1")
+    start = nominal_stance(other, 0.25, Y, 0.0)
+    service = PlannerService(other, walks, flat, ServiceConfig(transfer_threshold=0.0))
+    out = service.plan(service.goal_from(goal_message(0.9, Y), 0.0), start)
+    assert out.state == FAILED and "nothing to plan with" in out.reason and out.library is None
+    out = PlannerService(other).plan(service.goal_from(goal_message(9.0, Y), 0.0), start)
+    assert out.state == FAILED and "off the map" in out.reason and out.library is None
+    bad = goal_t()
+    bad.utime, bad.pos, bad.yaw, bad.tolerance = 0, [0.5, 0.3, 0.0], 0.0, -1.0
+    with pytest.raises(PlanError, match="tolerance"):
+        service.goal_from(bad, 0.0)
+    with pytest.raises(PlanError, match="no JOINT_STATE"):
+        service.start_stance(None, float("inf"), None, float("inf"))
