@@ -502,7 +502,7 @@ class CrawlGait:
             except KinematicsError:
                 # Out of reach or past a limit: the nearest angles it can hold.
                 self.ik_failures += 1
-                q[3 * i:3 * i + 3] = _ik_towards(i, local[i], self.model)
+                q[3 * i:3 * i + 3] = ik_towards(i, local[i], self.model)
         return q
 
 
@@ -511,7 +511,7 @@ def wrap_angle(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _ik_towards(leg, target, model):
+def ik_towards(leg, target, model):
     """Joint angles for a foot target the leg cannot reach within its limits: the angles
     closest to it that it can hold, and continuous as the target moves.
 

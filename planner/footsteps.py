@@ -410,13 +410,9 @@ class FootstepPlanner:
     def _key(self, feet, last):
         return (last,) + tuple(np.round(feet[:, :2].ravel() / self.cfg.grid).astype(int).tolist())
 
-    def plan(self, start_feet, target_feet=None, goal=None, tolerance: float = 0.05,
-             search: bool = True) -> FootstepPlan:
-        """Steps from start_feet (4, 3) to target_feet (4, 3) (each foot within target_tol)
-        or, with goal=(x, y), until the stance centre is within `tolerance` of it.
-        search=False: only the direct plan (each foot straight onto the target's)."""
-        c = self.cfg
-        t0 = time.perf_counter()
+    def _inputs(self, start_feet, target_feet, goal):
+        """(start, target or None, goal xy, goal yaw or None), checked: FootstepPlanError
+        naming what is off the map or not finite."""
         start = np.asarray(start_feet, float).reshape(4, 3)
         if not np.all(np.isfinite(start)):
             raise FootstepPlanError("start stance has non-finite foot positions")
@@ -424,20 +420,27 @@ class FootstepPlanner:
             raise FootstepPlanError("give a target stance or a goal position")
         if not self._inside(start[:, :2]).all():
             raise FootstepPlanError(f"start stance {np.round(start, 3).tolist()} is not on the map")
-        target = None
-        goal_yaw = None
-        if target_feet is not None:
-            target = np.asarray(target_feet, float).reshape(4, 3)
-            if not np.all(np.isfinite(target)):
-                raise FootstepPlanError("target stance has non-finite foot positions")
-            if not self._inside(target[:, :2]).all():
-                raise FootstepPlanError(f"target stance {np.round(target, 3).tolist()} is not on the map")
-            tf = stance_frame(target)
-            goal_xy, goal_yaw = np.array([tf.x, tf.y]), tf.yaw
-        else:
+        if target_feet is None:
             goal_xy = np.asarray(goal, float).reshape(2)
             if not np.all(np.isfinite(goal_xy)) or not self._inside(goal_xy).all():
                 raise FootstepPlanError(f"goal {np.round(goal_xy, 3).tolist()} is not on the map")
+            return start, None, goal_xy, None
+        target = np.asarray(target_feet, float).reshape(4, 3)
+        if not np.all(np.isfinite(target)):
+            raise FootstepPlanError("target stance has non-finite foot positions")
+        if not self._inside(target[:, :2]).all():
+            raise FootstepPlanError(f"target stance {np.round(target, 3).tolist()} is not on the map")
+        tf = stance_frame(target)
+        return start, target, np.array([tf.x, tf.y]), tf.yaw
+
+    def plan(self, start_feet, target_feet=None, goal=None, tolerance: float = 0.05,
+             search: bool = True) -> FootstepPlan:
+        """Steps from start_feet (4, 3) to target_feet (4, 3) (each foot within target_tol)
+        or, with goal=(x, y), until the stance centre is within `tolerance` of it.
+        search=False: only the direct plan (each foot straight onto the target's)."""
+        c = self.cfg
+        t0 = time.perf_counter()
+        start, target, goal_xy, goal_yaw = self._inputs(start_feet, target_feet, goal)
         tol = float(tolerance)
         if target is not None:
             direct = self._direct(start, target)

@@ -71,7 +71,7 @@ def test_unreachable_foot_targets_give_continuous_joint_targets():
     # the set-points must stay at the limit, not leap to another pose (a leap of 0.5 rad
     # once drove a swinging foot into the ground and tipped the robot over).
     from common.kinematics import KinematicsError
-    from executor.gait import _ik_towards
+    from executor.gait import ik_towards
     m = load_model()
     leg = 1                                            # front_right
     g = m.legs[leg]
@@ -82,7 +82,7 @@ def test_unreachable_foot_targets_give_continuous_joint_targets():
         try:
             q = leg_ik(leg, foot, m)
         except KinematicsError as e:
-            q = _ik_towards(leg, foot, m)
+            q = ik_towards(leg, foot, m)
             clipped += "outside" in str(e)
             out_of_reach += "out of reach" in str(e)
         assert np.all(q >= m.q_min[3:6] - 1e-12) and np.all(q <= m.q_max[3:6] + 1e-12)
