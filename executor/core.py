@@ -299,7 +299,17 @@ class PlaybackState(ModeState):
         if choice.index < 0:
             self._finish(M.MODE_STAND, f"library done: all {len(self.library)} steps walked")
             return
-        if choice.distance > self.cfg.max_start_distance:
+        step = self.library[choice.index]
+        if step.n == 0:
+            # A planned step is walked by the crawl from wherever the feet are: what must be
+            # near is its swing foot's foothold, within a stride of that foot.
+            leg = int(np.argmax(np.linalg.norm(step.end_feet - step.start_feet, axis=1)))
+            reach = float(np.linalg.norm(step.end_feet[leg, :2] - feet[leg, :2]))
+            if reach > self.cfg.max_planned_reach:
+                self._finish(M.MODE_STAND, f"stopped: the nearest step ({choice.index}, planned) puts "
+                             f"its foot {reach:.3f} m from where it is (bound {self.cfg.max_planned_reach:g} m)")
+                return
+        elif choice.distance > self.cfg.max_start_distance:
             self._finish(M.MODE_STAND, f"stopped: the nearest step ({choice.index}) starts "
                          f"{choice.distance:.3f} m from the feet (summed over four feet; bound "
                          f"{self.cfg.max_start_distance:g} m)")

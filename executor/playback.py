@@ -54,6 +54,9 @@ class PlaybackConfig:
     # with the feet where they are: stop with the reason instead. 4 x 6 cm: beyond that a
     # foot is more than half a stride from where the step expects it.
     max_start_distance: float = 0.24  # m
+    # A planned step's swing foot at most this far from its foothold: the crawl's longest
+    # step (0.11 m) and a margin for the feet's drift since the plan.
+    max_planned_reach: float = 0.16   # m
     # A step that ends with the body further than this from its recorded end, or tilted
     # further than abort_tilt from it, aborts to stand.
     abort_error: float = 0.06        # m

@@ -36,6 +36,7 @@ class PlanError(TrajlibError):
 @dataclass(frozen=True)
 class PlanConfig:
     tolerance: float = 0.05             # goal region radius, m
+    goal_margin: float = 0.02           # the plan ends this far inside it (at most half of it), m
     footsteps: FootstepConfig = field(default_factory=FootstepConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
 
@@ -107,7 +108,10 @@ def plan_transferred(transferred: Library, terrain: HeightMap, start_feet, goal,
     S = np.array([s.start_feet for s in steps]).reshape(-1, 4, 3)
     F = np.array([s.final_feet() for s in steps]).reshape(-1, 4, 3)
     t0 = time.perf_counter()
-    graph = build_graph(S, F, start, g_xy, config.tolerance, planner, config.graph, progress)
+    # The search aims inside the goal region by a margin: the executor checks the full
+    # tolerance against the feet it measures, which land within a cm or two of the plan's.
+    aim = max(config.tolerance - config.goal_margin, 0.5 * config.tolerance)
+    graph = build_graph(S, F, start, g_xy, aim, planner, config.graph, progress)
     timings["graph"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:

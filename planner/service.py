@@ -9,6 +9,7 @@ fragments, and LCM over UDP multicast does not retransmit.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -114,7 +115,7 @@ class PlannerService:
         """Plan from start_feet to the goal; Outcome DONE with the library, or FAILED with
         the reason. `cancelled()` is polled between graph nodes: True raises Cancelled."""
         t0 = time.perf_counter()
-        cfg = PlanConfig(goal.tolerance, self.cfg.plan.footsteps, self.cfg.plan.graph)
+        cfg = dataclasses.replace(self.cfg.plan, tolerance=goal.tolerance)
 
         def progress(done, total):
             if cancelled():
