@@ -21,6 +21,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from common.auth import signer_from_file
 from common.bus import Bus, now_utime
 from common.config import positive_float
 from common.errors import TrajlibError
@@ -78,6 +79,9 @@ def parse_args(argv):
                     help=f"... stale this long: damp (default {safety.damp_after * 1e3:g})")
     ap.add_argument("--status-rate", type=positive_float, default=shell.status_rate,
                     help=f"EXECUTOR_STATUS rate, Hz (default {shell.status_rate:g})")
+    ap.add_argument("--key-file", metavar="PATH", default=None,
+                    help="shared key (hex, mode 600): sign every JOINT_COMMAND for a driver that "
+                         "requires it (docs/protocols.md; default: unsigned)")
     add_rt_priority_option(ap, "delay a tick")
     ap.add_argument("--duration", type=positive_float, default=None, help="exit after this many seconds")
     return ap.parse_args(argv)
@@ -102,6 +106,7 @@ class Shell:
         self.core = ExecutorCore(config, terrain=terrain)
         self.clock = clock                 # arrival times of messages, on the ticks' clock
         self.inputs = Inputs()
+        self.signer = signer_from_file(args.key_file)   # None: commands go unsigned
         self._lock = threading.Lock()      # a tick's input and the sources it names agree
         self._sources, self.tick_sources = {}, {}
         self.bus = Bus()
@@ -133,7 +138,10 @@ class Shell:
 
     def _publish_command(self, cmd, out=None, inp=None):
         utime = now_utime()
-        self.bus.publish("JOINT_COMMAND", cmd.to_lcm(utime, self.seq))
+        msg = cmd.to_lcm(utime, self.seq)
+        if self.signer is not None:
+            self.signer.sign("JOINT_COMMAND", msg)
+        self.bus.publish("JOINT_COMMAND", msg)
         if out is not None:
             self.bus.publish("EXECUTOR_TICK", out.annotation(utime, self.seq, inp, self.tick_sources))
         self.seq += 1

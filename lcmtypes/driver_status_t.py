@@ -10,11 +10,11 @@ import struct
 class driver_status_t(object):
     """ robot_driver, 10 Hz or more. """
 
-    __slots__ = ["utime", "mode", "watchdog", "enabled", "fault", "frames_sent", "frames_received", "can_errors", "commands_received", "commands_rejected", "commands_late", "garbage_frames", "rate_hz", "last_rejected"]
+    __slots__ = ["utime", "mode", "watchdog", "enabled", "fault", "frames_sent", "frames_received", "can_errors", "commands_received", "commands_rejected", "commands_late", "garbage_frames", "rate_hz", "last_rejected", "auth_required", "commands_unauthenticated", "commands_replayed", "releases_rejected", "decode_errors"]
 
-    __typenames__ = ["int64_t", "int8_t", "string", "boolean", "int32_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "double", "string"]
+    __typenames__ = ["int64_t", "int8_t", "string", "boolean", "int32_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "int64_t", "double", "string", "boolean", "int64_t", "int64_t", "int64_t", "int64_t"]
 
-    __dimensions__ = [None, None, None, [12], [12], None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, [12], [12], None, None, None, None, None, None, None, None, None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -61,6 +61,23 @@ class driver_status_t(object):
         LCM Type: string
         """
 
+        self.auth_required = False
+        """
+        why the last rejected JOINT_COMMAND was rejected ("" if none)
+        Authentication (a key file given, docs/protocols.md): of commands_rejected, those
+        unsigned or with a wrong MAC, and those replayed (sequence not above the last
+        accepted); ESTOP releases refused as unauthenticated; LCM messages that did not decode.
+        LCM Type: boolean
+        """
+
+        self.commands_unauthenticated = 0
+        """ LCM Type: int64_t """
+        self.commands_replayed = 0
+        """ LCM Type: int64_t """
+        self.releases_rejected = 0
+        """ LCM Type: int64_t """
+        self.decode_errors = 0
+        """ LCM Type: int64_t """
 
     def encode(self):
         buf = BytesIO()
@@ -81,6 +98,7 @@ class driver_status_t(object):
         buf.write(struct.pack('>I', len(__last_rejected_encoded)+1))
         buf.write(__last_rejected_encoded)
         buf.write(b"\0")
+        buf.write(struct.pack(">bqqqq", self.auth_required, self.commands_unauthenticated, self.commands_replayed, self.releases_rejected, self.decode_errors))
 
     @staticmethod
     def decode(data: bytes):
@@ -103,12 +121,14 @@ class driver_status_t(object):
         self.frames_sent, self.frames_received, self.can_errors, self.commands_received, self.commands_rejected, self.commands_late, self.garbage_frames, self.rate_hz = struct.unpack(">qqqqqqqd", buf.read(64))
         __last_rejected_len = struct.unpack('>I', buf.read(4))[0]
         self.last_rejected = buf.read(__last_rejected_len)[:-1].decode('utf-8', 'replace')
+        self.auth_required = bool(struct.unpack('b', buf.read(1))[0])
+        self.commands_unauthenticated, self.commands_replayed, self.releases_rejected, self.decode_errors = struct.unpack(">qqqq", buf.read(32))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if driver_status_t in parents: return 0
-        tmphash = (0x465fbdc4fe109ccd) & 0xffffffffffffffff
+        tmphash = (0x84ca807680b85189) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

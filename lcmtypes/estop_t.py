@@ -10,11 +10,11 @@ import struct
 class estop_t(object):
     """ Anyone -> executor (and driver): stop now when stop is true. """
 
-    __slots__ = ["utime", "stop", "reason"]
+    __slots__ = ["utime", "stop", "reason", "auth_seq", "mac_len", "mac"]
 
-    __typenames__ = ["int64_t", "boolean", "string"]
+    __typenames__ = ["int64_t", "boolean", "string", "int64_t", "int32_t", "byte"]
 
-    __dimensions__ = [None, None, None]
+    __dimensions__ = [None, None, None, None, None, ["mac_len"]]
 
     def __init__(self):
         self.utime = 0
@@ -23,6 +23,17 @@ class estop_t(object):
         """ LCM Type: boolean """
         self.reason = ""
         """ LCM Type: string """
+        self.auth_seq = 0
+        """
+        Optional authentication, as in joint_command_t: a stop is honoured without it, a
+        release (stop false) only with it when the receiver has a key.
+        LCM Type: int64_t
+        """
+
+        self.mac_len = 0
+        """ LCM Type: int32_t """
+        self.mac = b""
+        """ LCM Type: byte[mac_len] """
 
     def encode(self):
         buf = BytesIO()
@@ -36,6 +47,8 @@ class estop_t(object):
         buf.write(struct.pack('>I', len(__reason_encoded)+1))
         buf.write(__reason_encoded)
         buf.write(b"\0")
+        buf.write(struct.pack(">qi", self.auth_seq, self.mac_len))
+        buf.write(bytearray(self.mac[:self.mac_len]))
 
     @staticmethod
     def decode(data: bytes):
@@ -54,12 +67,14 @@ class estop_t(object):
         self.stop = bool(struct.unpack('b', buf.read(1))[0])
         __reason_len = struct.unpack('>I', buf.read(4))[0]
         self.reason = buf.read(__reason_len)[:-1].decode('utf-8', 'replace')
+        self.auth_seq, self.mac_len = struct.unpack(">qi", buf.read(12))
+        self.mac = buf.read(self.mac_len)
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if estop_t in parents: return 0
-        tmphash = (0xd5d6ea93a836767) & 0xffffffffffffffff
+        tmphash = (0x788ffe77d414e6c0) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

@@ -10,11 +10,11 @@ import struct
 class joint_command_t(object):
     """ Executor -> robot_driver, 100 Hz. Arrays follow the joint index 3 * leg + joint. """
 
-    __slots__ = ["utime", "seq", "mode", "q_des", "qd_des", "kp", "kd", "tau_ff"]
+    __slots__ = ["utime", "seq", "mode", "q_des", "qd_des", "kp", "kd", "tau_ff", "auth_seq", "mac_len", "mac"]
 
-    __typenames__ = ["int64_t", "int64_t", "int8_t", "double", "double", "double", "double", "double"]
+    __typenames__ = ["int64_t", "int64_t", "int8_t", "double", "double", "double", "double", "double", "int64_t", "int32_t", "byte"]
 
-    __dimensions__ = [None, None, None, [12], [12], [12], [12], [12]]
+    __dimensions__ = [None, None, None, [12], [12], [12], [12], [12], None, None, ["mac_len"]]
 
     MODE_LIMP = 0
     MODE_PD = 1
@@ -41,6 +41,18 @@ class joint_command_t(object):
         """ LCM Type: double[12] """
         self.tau_ff = [ 0.0 for dim0 in range(12) ]
         """ LCM Type: double[12] """
+        self.auth_seq = 0
+        """
+        Optional shared-key authentication (common/auth.py, docs/protocols.md): auth_seq
+        rises with every signed message of a sender; mac is HMAC-SHA256 over the channel
+        name and this message encoded with mac_len 0. Unsigned: auth_seq 0, mac_len 0.
+        LCM Type: int64_t
+        """
+
+        self.mac_len = 0
+        """ LCM Type: int32_t """
+        self.mac = b""
+        """ LCM Type: byte[mac_len] """
 
     def encode(self):
         buf = BytesIO()
@@ -55,6 +67,8 @@ class joint_command_t(object):
         buf.write(struct.pack('>12d', *self.kp[:12]))
         buf.write(struct.pack('>12d', *self.kd[:12]))
         buf.write(struct.pack('>12d', *self.tau_ff[:12]))
+        buf.write(struct.pack(">qi", self.auth_seq, self.mac_len))
+        buf.write(bytearray(self.mac[:self.mac_len]))
 
     @staticmethod
     def decode(data: bytes):
@@ -75,12 +89,14 @@ class joint_command_t(object):
         self.kp = struct.unpack('>12d', buf.read(96))
         self.kd = struct.unpack('>12d', buf.read(96))
         self.tau_ff = struct.unpack('>12d', buf.read(96))
+        self.auth_seq, self.mac_len = struct.unpack(">qi", buf.read(12))
+        self.mac = buf.read(self.mac_len)
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if joint_command_t in parents: return 0
-        tmphash = (0x638a57bf48fe5461) & 0xffffffffffffffff
+        tmphash = (0xc475613fff7f7cb5) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

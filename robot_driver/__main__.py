@@ -22,6 +22,7 @@ import time
 
 import can
 
+from common.auth import load_key
 from common.bus import Bus, now_utime
 from common.config import DEFAULT_ACTUATORS, load_actuators
 from common.errors import TrajlibError
@@ -85,6 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--can-interface", help="override the interface of every bus (socketcan, udp_multicast, virtual)")
     ap.add_argument("--can-channel", help="override the channel of every bus (can0, 239.74.163.2, ...)")
     ap.add_argument("--can-port", type=int, help="override the udp_multicast port of every bus")
+    ap.add_argument("--key-file", metavar="PATH",
+                    help="shared key (hex, mode 600): accept only JOINT_COMMAND signed with it and fresh, "
+                         "ESTOP release only when signed; ESTOP stop from anyone (default: no key, "
+                         "docs/protocols.md)")
     ap.add_argument("--zero", action="store_true",
                     help="set the actuators' zero at their current position after enabling (never implicit)")
     for flag, fld, scale, unit, text in CONFIG_FLAGS:
@@ -107,13 +112,15 @@ class DriverProcess:
         if args.can_interface or args.can_channel or args.can_port:
             table = table.with_bus(args.can_interface, args.can_channel, args.can_port)
         self.table = table
-        self.core = Driver(table, config_from_args(args))
+        key = load_key(args.key_file) if args.key_file else None   # "": a launch file's empty variable
+        self.core = Driver(table, config_from_args(args), key=key)
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self.buses = {}       # bus name -> python-can bus (buses on the same wire share one object)
         self._opened = []     # (key, python-can bus, [names])
         self._threads = []
         self._last_send_error_log = -1e9
+        self._last_release_log = -1e9
 
     # ---- CAN -----------------------------------------------------------------------------
 
@@ -257,9 +264,15 @@ class DriverProcess:
 
     def on_estop(self, msg, _ch):
         with self.lock:
-            frames = self.core.on_estop(msg.stop, msg.reason, time.monotonic())
+            refused = self.core.c.releases_rejected
+            frames = self.core.on_estop(msg.stop, msg.reason, time.monotonic(), msg, now_utime())
+            refused = self.core.c.releases_rejected > refused
         if frames:
             log.warning("ESTOP %s: %s", "on" if msg.stop else "off", msg.reason)
+        if refused and time.monotonic() - self._last_release_log > 5.0:
+            self._last_release_log = time.monotonic()   # a flood of forged releases: one line per 5 s
+            log.warning("ESTOP release refused (%d so far): %s", self.core.c.releases_rejected,
+                        self.core.last_release_reject)
         self.send(frames)
 
     def run(self) -> int:
@@ -271,6 +284,8 @@ class DriverProcess:
             self.zero()
         self.lcm.subscribe("JOINT_COMMAND", joint_command_t, self.on_command)
         self.lcm.subscribe("ESTOP", estop_t, self.on_estop)
+        if self.core.command_auth is not None:
+            log.info("authentication: JOINT_COMMAND must be signed with the key of %s", self.args.key_file)
         with self.lock:
             self.core.started = True
         log.info("running: rounds at >= %.0f Hz, damping after %.0f ms, limp after %.2f s without "
@@ -305,6 +320,7 @@ class DriverProcess:
             if now >= next_status:
                 next_status = now + 0.1
                 with self.lock:
+                    self.core.c.decode_errors = sum(self.lcm.decode_errors.values())
                     status = self.core.status(now, now_utime())
                 self.lcm.publish("DRIVER_STATUS", status)
                 faults = tuple(status.fault)

@@ -4,6 +4,10 @@ JOINT_STATE and DRIVER_STATUS out. No sockets and no clocks: every call takes `n
 
 What it decides (docs/protocols.md, "Robot driver", says why):
 
+- authentication, when a key is configured (common/auth.py): a JOINT_COMMAND must carry a
+  valid MAC and a sequence above the last accepted one, else it is rejected and counted
+  (unauthenticated, replayed); an ESTOP stop is honoured from anyone, a release only when
+  it is authentic and fresh;
 - command validation: every field of every JOINT_COMMAND before it is acted on: finite
   numbers, a known mode, gains non-negative and within the actuator's encoding range,
   utime and seq non-negative, a stamp not older than `max_command_age_s` (nor in the future
@@ -29,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common import mit_protocol as mp
+from common.auth import Verifier
 from common.model import N_JOINTS, load_model
 from lcmtypes import driver_status_t, joint_command_t, joint_state_t
 
@@ -101,6 +106,10 @@ class Counters:
     commands_rejected: int = 0     # every command not applied (includes the late ones)
     commands_late: int = 0         # of which: too old, or older than the last accepted
     garbage_frames: int = 0
+    commands_unauthenticated: int = 0   # of commands_rejected: unsigned or a wrong MAC (key configured)
+    commands_replayed: int = 0     # of commands_rejected: sequence not above the last accepted
+    releases_rejected: int = 0     # ESTOP releases refused as unauthenticated, replayed or stale
+    decode_errors: int = 0         # LCM messages that did not decode (counted by the shell)
     own_frames: int = 0            # command/special frames seen on the bus (our own echo)
     rounds: int = 0
     rounds_timed_out: int = 0
@@ -108,6 +117,7 @@ class Counters:
 
 
 COMMAND_ARRAYS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
+RELEASE_MAX_AGE_S = 1.0    # an authenticated ESTOP release stamped longer ago (or ahead) is refused
 
 
 def validate_command(cmd, wall_utime: int, max_age_s: float, last_utime: int | None,
@@ -157,8 +167,12 @@ def validate_command(cmd, wall_utime: int, max_age_s: float, last_utime: int | N
 class Driver:
     """State of the driver between calls; see the module docstring."""
 
-    def __init__(self, table, config: DriverConfig = DriverConfig(), model=None):
+    def __init__(self, table, config: DriverConfig = DriverConfig(), model=None, key: bytes | None = None):
         self.table = table
+        # One verifier per channel: each has its own senders and sequence numbers.
+        self.command_auth = None if key is None else Verifier(key, "JOINT_COMMAND")
+        self.estop_auth = None if key is None else Verifier(key, "ESTOP")
+        self.last_release_reject = ""
         self.cfg = config
         self.model = model or load_model()
         self.acts = table.actuators
@@ -311,16 +325,23 @@ class Driver:
         if self.estop:
             why = "e-stop: active"
         else:
-            why = validate_command(cmd, wall_utime, self.cfg.max_command_age_s, self._cmd_utime,
-                                   self.kp_max, self.kd_max)
+            why = None if self.command_auth is None else self.command_auth.check(cmd)
+            why = why or validate_command(cmd, wall_utime, self.cfg.max_command_age_s, self._cmd_utime,
+                                          self.kp_max, self.kd_max)
         if why is not None:
             self.c.commands_rejected += 1
             key = why.split(":")[0]
             if key == "late":
                 self.c.commands_late += 1
+            elif key == "unauthenticated":
+                self.c.commands_unauthenticated += 1
+            elif key == "replayed":
+                self.c.commands_replayed += 1
             self.c.reject_reasons[key] = self.c.reject_reasons.get(key, 0) + 1
             self.last_reject = why
             return []
+        if self.command_auth is not None:
+            self.command_auth.accept(cmd)
         self._cmd = cmd
         self._cmd_frames = self.frames_for(cmd)
         self._cmd_time = now
@@ -331,16 +352,37 @@ class Driver:
             return []
         return self._open_round(now, self._current_frames())
 
-    def on_estop(self, stop: bool, reason: str, now: float) -> list:
-        """ESTOP: damping, latched until an ESTOP with stop false; commands are rejected meanwhile."""
+    def on_estop(self, stop: bool, reason: str, now: float, msg=None, wall_utime: int | None = None) -> list:
+        """ESTOP: damping, latched until an ESTOP with stop false; commands are rejected meanwhile.
+        With a key, a release must be authentic (msg: the estop_t, with its MAC) and stamped
+        within RELEASE_MAX_AGE_S of wall_utime; a stop never needs anything."""
         changed = bool(stop) != self.estop
-        self.estop, self.estop_reason = bool(stop), reason
         if not changed:
+            if stop:
+                self.estop_reason = reason
             return []
+        if not stop and self.estop_auth is not None:
+            why = self.release_refusal(msg, wall_utime)
+            if why is not None:
+                self.c.releases_rejected += 1
+                self.last_release_reject = why
+                return []
+        if msg is not None and self.estop_auth is not None and self.estop_auth.check(msg) is None:
+            self.estop_auth.accept(msg)
+        self.estop, self.estop_reason = bool(stop), reason
         if not stop:
             self._hold_until_fresh = True   # control resumes with the next fresh command, not the held one
         self._update_watchdog(now)
         return self._open_round(now, self._current_frames()) if self.started else []
+
+    def release_refusal(self, msg, wall_utime: int | None) -> str | None:
+        """Why an ESTOP release may not be obeyed under a key, or None."""
+        if msg is None:
+            return "unauthenticated: no message to check"
+        why = self.estop_auth.check(msg)
+        if why is None and wall_utime is not None and abs(wall_utime - msg.utime) * 1e-6 > RELEASE_MAX_AGE_S:
+            why = f"late: release stamped {(wall_utime - msg.utime) * 1e-3:.0f} ms from now"
+        return why
 
     def tick(self, now: float) -> list:
         """Time passes: watchdog transitions, keep-alive rounds, round time-outs, enable retries."""
@@ -452,6 +494,9 @@ class Driver:
         msg.commands_received, msg.commands_rejected = c.commands_received, c.commands_rejected
         msg.commands_late, msg.garbage_frames = c.commands_late, c.garbage_frames
         msg.last_rejected = self.last_reject
+        msg.auth_required = self.command_auth is not None
+        msg.commands_unauthenticated, msg.commands_replayed = c.commands_unauthenticated, c.commands_replayed
+        msg.releases_rejected, msg.decode_errors = c.releases_rejected, c.decode_errors
         msg.rate_hz = self.state_rate(now)
         return msg
 

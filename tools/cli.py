@@ -25,6 +25,7 @@ COMMANDS = {
     "library": ("tools.library_tool", "step libraries: segment recordings, demonstrate, info, plot"),
     "terrain": ("tools.terrain_tool", "terrain boards: generate, inspect, compose, plot"),
     "model": ("common.__main__", "the robot model: masses, limits, standing pose, foot positions"),
+    "faults": ("tools.faults", "fault injection into the running stack on the simulator: the fault table"),
     "eval": ("tools.eval", "evaluate policies (library, footsteps, teleop, global) on courses: the table"),
     "replay": ("tools.replay", "replay a recorded run through the executor core: the same commands?"),
     "demo": ("tools.demo", "the main job: run the story on the simulator, write log and figures"),

@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from common.auth import signer_from_file
 from common.bus import Bus, now_utime
 from common.config import positive_float
 from common.errors import ConfigError, TrajlibError
@@ -149,6 +150,9 @@ def main(argv=None) -> int:
     src.add_argument("--command", choices=("stand", "walk", "limp", "reset"),
                      help="send one EXECUTOR_COMMAND and exit")
     d = TeleopConfig()
+    ap.add_argument("--key-file", metavar="PATH",
+                    help="shared key of the driver (hex, mode 600): sign the ESTOP, so that a release "
+                         "is obeyed (a stop is obeyed unsigned too); docs/protocols.md")
     ap.add_argument("--rate", type=positive_float, default=d.rate, help="TELEOP rate, Hz (default %(default)s)")
     ap.add_argument("--delay", type=float, default=d.delay,
                     help="seconds to wait before the script starts (default %(default)s)")
@@ -158,9 +162,12 @@ def main(argv=None) -> int:
     try:
         bus = Bus()
         if args.estop is not None or args.release:
-            m = estop_t()
-            m.utime, m.stop, m.reason = now_utime(), args.estop is not None, args.estop or "released"
+            signer = signer_from_file(args.key_file)
             for _ in range(3):                     # UDP: say it more than once
+                m = estop_t()
+                m.utime, m.stop, m.reason = now_utime(), args.estop is not None, args.estop or "released"
+                if signer is not None:
+                    signer.sign("ESTOP", m)         # each copy its own sequence: none is a replay
                 bus.publish("ESTOP", m)
                 time.sleep(0.02)
             return 0
