@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -228,7 +229,8 @@ class Library:
                 data = {k: z[k] for k in z.files}
         except FileNotFoundError:
             raise LibraryError(f"{path}: library file not found") from None
-        except (zipfile.BadZipFile, EOFError, ValueError, OSError) as e:
+        except (zipfile.BadZipFile, EOFError, ValueError, OSError, RuntimeError, zlib.error) as e:
+            # RuntimeError: zipfile's answer to a member whose flags say it is encrypted.
             raise LibraryError(f"{path}: not a readable library file (truncated or corrupt?): {e}") from None
         if "header" not in data:
             raise LibraryError(f"{path}: no header; not a trajlib library file")

@@ -21,7 +21,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from common.auth import signer_from_file
+from common.auth import Verifier, load_key, signer_from_file
 from common.bus import Bus, now_utime
 from common.config import positive_float
 from common.errors import TrajlibError
@@ -81,7 +81,8 @@ def parse_args(argv):
                     help=f"EXECUTOR_STATUS rate, Hz (default {shell.status_rate:g})")
     ap.add_argument("--key-file", metavar="PATH", default=None,
                     help="shared key (hex, mode 600): sign every JOINT_COMMAND for a driver that "
-                         "requires it (docs/protocols.md; default: unsigned)")
+                         "requires it, and clear an e-stop only on a signed ESTOP release "
+                         "(docs/protocols.md; default: unsigned)")
     add_rt_priority_option(ap, "delay a tick")
     ap.add_argument("--duration", type=positive_float, default=None, help="exit after this many seconds")
     return ap.parse_args(argv)
@@ -105,7 +106,8 @@ class Shell:
         warm_up(config, terrain)
         self.core = ExecutorCore(config, terrain=terrain)
         self.clock = clock                 # arrival times of messages, on the ticks' clock
-        self.inputs = Inputs()
+        verifier = Verifier(load_key(args.key_file), "ESTOP") if args.key_file else None
+        self.inputs = Inputs(release_verifier=verifier)
         self.signer = signer_from_file(args.key_file)   # None: commands go unsigned
         self._lock = threading.Lock()      # a tick's input and the sources it names agree
         self._sources, self.tick_sources = {}, {}

@@ -91,7 +91,10 @@ class Inputs:
     `tick_input`.
     """
 
-    def __init__(self):
+    def __init__(self, release_verifier=None):
+        # With a shared key (common.auth.Verifier of the ESTOP channel) only a signed, fresh
+        # ESTOP release resets the e-stop, as at the driver; a stop is obeyed from anyone.
+        self.release_verifier = release_verifier
         self._lock = threading.Lock()
         self._latest: dict[str, Received] = {}
         self._estop = (False, "")
@@ -120,7 +123,7 @@ class Inputs:
             if why is not None:
                 self._refuse(channel, why, t)
             if channel == "ESTOP":
-                self._on_estop(msg, why)
+                self._on_estop(msg, why, t)
             elif why is None and channel == "EXECUTOR_COMMAND":
                 self._requests.append(msg.command)
             elif why is None and channel == "PLAN":
@@ -137,10 +140,16 @@ class Inputs:
             self._bad_logged[channel] = t
             log.warning("%s refused: %s (%d bad on %s so far)", channel, why, self.bad[channel], channel)
 
-    def _on_estop(self, msg, why: str | None) -> None:
+    def _on_estop(self, msg, why: str | None, t: float = 0.0) -> None:
         if msg.stop:
             self._estop = (True, (msg.reason or "ESTOP") if why is None else "ESTOP (its reason was refused)")
         elif why is None and self._estop[0]:
+            if self.release_verifier is not None:
+                refused = self.release_verifier.check(msg)
+                if refused is not None:
+                    self._refuse("ESTOP", f"ESTOP release refused: {refused}", t)
+                    return
+                self.release_verifier.accept(msg)
             self._estop = (False, "")
             self._requests.append("reset")
 

@@ -271,3 +271,34 @@ def test_executor_process_signs_its_commands(lcm_url, tmp_path):
         assert v.check(m) is None, v.check(m)
         v.accept(m)
     assert Verifier(OTHER_KEY, "JOINT_COMMAND").check(got[0]).startswith("unauthenticated")
+
+
+def test_executor_with_key_resets_its_estop_only_on_a_signed_release():
+    """The executor's inputs obey any ESTOP stop; with a key, only a signed, fresh release
+    clears the latch (an unsigned one is refused and counted), as at the driver."""
+    from common.bus import now_utime
+    from executor.inputs import Inputs
+
+    def estop(stop, sign=None):
+        m = estop_t()
+        m.utime, m.stop, m.reason = now_utime(), stop, "test"
+        return sign.sign("ESTOP", m) if sign is not None else m
+
+    inputs = Inputs(release_verifier=Verifier(KEY, "ESTOP"))
+    inputs.receive("ESTOP", estop(True), 0.0)                    # anyone may stop
+    assert inputs.tick_input(0.01).estop
+    inputs.receive("ESTOP", estop(False), 0.1)                   # unsigned release
+    inputs.receive("ESTOP", estop(False, Signer(OTHER_KEY)), 0.2)   # another key
+    assert inputs.tick_input(0.3).estop and inputs.bad["ESTOP"] == 2
+    assert "release refused" in inputs.last_bad
+    signed = estop(False, Signer(KEY))
+    inputs.receive("ESTOP", signed, 0.4)
+    inp = inputs.tick_input(0.5)
+    assert not inp.estop and inp.request == "reset"
+    inputs.receive("ESTOP", estop(True), 0.6)
+    inputs.receive("ESTOP", copy.deepcopy(signed), 0.7)          # the same release, replayed
+    assert inputs.tick_input(0.8).estop and "replayed" in inputs.last_bad
+    plain = Inputs()                                             # no key: any release
+    plain.receive("ESTOP", estop(True), 0.0)
+    plain.receive("ESTOP", estop(False), 0.1)
+    assert not plain.tick_input(0.2).estop

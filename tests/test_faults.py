@@ -109,8 +109,6 @@ def test_kill_driver_mid_walk_actuators_time_out(tmp_path):
     assert not math.isnan(row.details["damp_ms"]), explain(row)            # the executor damps too
 
 
-@pytest.mark.xfail(strict=True, reason="tools/supervisor.py starts each child in its own session "
-                   "without PR_SET_PDEATHSIG: the children outlive a SIGKILLed launcher")
 def test_kill_launcher_leaves_no_orphan(tmp_path):
     row = run_one("kill -9 launcher", tmp_path)
     assert row.details.get("children", 0) >= 5, explain(row)

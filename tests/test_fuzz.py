@@ -222,9 +222,6 @@ def test_corrupt_config_files_load_or_fail_with_a_clear_error(tmp_path, name, lo
         loads_or_clear_error(load, tmp_path / f"{k}_{name}", bad)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError,
-                   reason="common/library.py Library.load lets the RuntimeError of a zip member with "
-                          "the encrypted flag set through (read_npz in common/terrain catches it)")
 def test_corrupt_library_files_fail_with_a_clear_error(tmp_path):
     from common.library import Library
     from tests.test_library import make_step

@@ -23,6 +23,25 @@ from common.errors import ConfigError
 
 from .launchfile import LaunchSpec, ProcessSpec, base_environment
 
+PR_SET_PDEATHSIG = 1            # linux/prctl.h
+
+
+def _die_with_parent(sig: int):
+    """A preexec function: the child gets `sig` (its own stop signal, so a recorder still
+    finishes its log) when the launcher dies, even by SIGKILL: no orphan keeps commanding
+    the robot. Linux only; elsewhere nothing is set up."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    parent = os.getpid()
+
+    def setup():
+        libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        if os.getppid() != parent:          # the launcher died before the prctl took effect
+            os._exit(1)
+    return setup
+
 # The logger of `trajlib launch`, so that its --quiet applies to the supervisor too.
 log = logging.getLogger("tools.launch")
 
@@ -278,6 +297,7 @@ class Launcher:
                 list(spec.command), cwd=spec.cwd, env=env,
                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                 start_new_session=True,  # own process group: signals reach grandchildren
+                preexec_fn=_die_with_parent(spec.stop_signal),
             )
         except OSError as e:
             log.error("cannot start %s (%s): %s", spec.name, shlex.join(spec.command), e)
