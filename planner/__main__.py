@@ -52,7 +52,8 @@ def add_transfer(sub):
                        "distance is above --threshold. Reads libraries (.npz) and terrain specs; writes the "
                        "transferred library, a JSON report and optionally a figure.")
     p.add_argument("--library", "-l", action="append", required=True, metavar="L",
-                   help="source library .npz (repeat for several; their steps are transferred together)")
+                   help="source library .npz, a folder of them or a glob (repeat for several; their steps "
+                   "are transferred together)")
     p.add_argument("--terrain", "-t", required=True, metavar="T",
                    help="new terrain: a file, a board name or a course spec such as 'real:B,real:C' (docs/terrain.md)")
     p.add_argument("--source-terrain", action="append", metavar="S",
@@ -82,6 +83,26 @@ def add_transfer(sub):
     return p
 
 
+def _library_paths(values) -> list[str]:
+    """--library values as files: a folder gives its *.npz, a glob pattern its matches (so
+    that one launch-file variable can name the shipped set); empty values are none."""
+    import glob
+    out = []
+    for v in values or []:
+        if not v:
+            continue
+        if Path(v).is_dir():
+            found = sorted(str(p) for p in Path(v).glob("*.npz"))
+        elif glob.has_magic(v):
+            found = sorted(glob.glob(v))
+        else:
+            found = [v]
+        if not found:
+            raise PlannerError(f"--library {v}: no library (.npz) there")
+        out += found
+    return out
+
+
 def _load_library(path) -> Library:
     path = Path(path)
     if path.suffix != ".npz":
@@ -95,6 +116,9 @@ def cmd_transfer(args) -> int:
     out = Path(args.out)
     if out.suffix != ".npz":
         raise PlannerError(f"--out {out}: a library file must end in .npz")
+    args.library = _library_paths(args.library)
+    if not args.library:
+        raise PlannerError("--library: no library given")
     libs = [_load_library(p) for p in args.library]
     src_specs = args.source_terrain or []
     if len(src_specs) not in (0, 1, len(libs)):
@@ -228,7 +252,8 @@ def _numbers(text: str, what: str, form: str, n: int, optional: int = 0) -> list
 
 def _add_library_args(p):
     p.add_argument("--library", "-l", action="append", metavar="L",
-                   help="source library .npz (repeat for several); none: the footstep planner alone")
+                   help="source library .npz, a folder of them or a glob (repeat for several); none: the "
+                   "footstep planner alone")
     p.add_argument("--source-terrain", metavar="S",
                    help="terrain the libraries were recorded on (default: each library's own)")
     p.add_argument("--transferred", action="store_true",
@@ -240,7 +265,7 @@ def _add_library_args(p):
 def _source_library(args, terrain):
     """(library, source terrain) of --library / --source-terrain; (None, None) without (an
     empty --library, as a launch file's unset variable gives, is none)."""
-    paths = [p for p in args.library or [] if p]
+    paths = _library_paths(args.library)
     if not paths:
         return None, None
     args.library = paths

@@ -44,3 +44,27 @@ def test_bad_teleop_script_names_the_line(tmp_path):
         parse_script("0 3 0 0\n")
     with pytest.raises(ConfigError, match="not found"):
         load_script(tmp_path / "missing.txt")
+
+
+def test_planner_library_takes_a_folder_or_a_glob(tmp_path):
+    """One launch-file variable names the shipped set: --library accepts its folder or a glob."""
+    from common.config import REPO_ROOT
+    from common.library import Library
+    folder = REPO_ROOT / "data" / "libraries"
+    n = {str(f): len(Library.load(f)) for f in folder.glob("*.npz")}
+    logs = [f for f in n if "/logs-" in f]
+
+    def transfer(*library):
+        args = [a for lib in library for a in ("--library", lib)]
+        return subprocess.run([sys.executable, "-m", "planner", "transfer", *args, "--terrain", "logs2_stones",
+                               "--out", str(tmp_path / "t.npz")], capture_output=True, text=True, timeout=120)
+
+    out = transfer(str(folder))
+    assert out.returncode == 0, out.stderr
+    assert f"of {sum(n.values())} steps matched" in out.stdout
+    out = transfer(str(folder / "logs-*.npz"))
+    assert out.returncode == 0, out.stderr
+    assert f"of {sum(n[f] for f in logs)} steps matched" in out.stdout
+    (tmp_path / "empty").mkdir()
+    out = transfer(str(tmp_path / "empty"))
+    assert out.returncode == 2 and "no library (.npz) there" in out.stderr

@@ -54,3 +54,14 @@ def test_json_table(tmp_path):
                  "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert [r["policy"] for r in doc["rows"]] == ["teleop"] and doc["rows"][0]["reached"]
+
+
+def test_the_shipped_library_is_the_whole_set():
+    """Every file of data/libraries, combined; stored features: no source terrain."""
+    from common.library import Library
+    from tools.eval import LIBRARY_DIR, source_library
+    src = source_library()
+    files = sorted(LIBRARY_DIR.glob("*.npz"))
+    assert len(files) == 7 and src.terrain_spec is None
+    assert len(src.library) == sum(len(Library.load(f)) for f in files)
+    assert {s.source_library for s in src.library.steps} == {f.stem for f in files}

@@ -17,9 +17,10 @@ Per run: reached the goal (the body within the tolerance of it), time, distance 
 towards the goal, mean speed, falls and e-stops, recorded and planned steps walked.
 Courses run in parallel, one process each, on as many cores as --jobs allows.
 
-The source library is the shipped one (data/libraries/*.npz, the first by name) when
-present, else synthetic crawl walks on SOURCE (planner.synthetic.walking_library), a
-stand-in for recorded demonstrations.
+The source library is the shipped one (every file of data/libraries/, combined: the seven
+demonstrations on two courses, whose steps carry their height features, so transfer needs
+no source terrain) when present, else synthetic crawl walks on SOURCE
+(planner.synthetic.walking_library), a stand-in for recorded demonstrations.
 """
 
 from __future__ import annotations
@@ -114,20 +115,31 @@ class Row:
 @dataclass
 class SourceLibrary:
     library: object
-    terrain_spec: str
+    terrain_spec: str | None           # where it was recorded; None: every step has its feature
     origin: str                        # where it came from
 
 
 def source_library(terrain_dir=None) -> SourceLibrary:
-    """The shipped library if data/libraries/ holds one, else synthetic walks on SOURCE."""
+    """The shipped library (every file of data/libraries/, combined) if there is one, else
+    synthetic walks on SOURCE."""
     from common.library import Library
     from common.terrain import load_terrain
+    from planner.plan import PlanError, combine_libraries, has_features
     files = sorted(LIBRARY_DIR.glob("*.npz")) if LIBRARY_DIR.is_dir() else []
     if files:
-        lib = Library.load(files[0])
-        if not lib.terrain:
-            raise EvalError(f"{files[0]} names no terrain: cannot transfer it")
-        return SourceLibrary(lib, lib.terrain, str(files[0].relative_to(REPO)))
+        libs = [Library.load(f) for f in files]
+        try:
+            lib = combine_libraries(libs, "shipped")
+        except PlanError as e:
+            raise EvalError(f"{LIBRARY_DIR}: {e}") from None
+        where = f"{LIBRARY_DIR.relative_to(REPO)}/ ({len(files)} files, {len(lib)} steps)"
+        if has_features(lib):
+            return SourceLibrary(lib, None, where)     # stored features: no source terrain needed
+        terrains = {x.terrain for x in libs}
+        if len(terrains) != 1 or not lib.terrain:
+            raise EvalError(f"{LIBRARY_DIR}: steps without stored features recorded on "
+                            f"{sorted(terrains)}: transfer needs one named source terrain")
+        return SourceLibrary(lib, lib.terrain, where)
     from planner.synthetic import walking_library
     lib = walking_library(load_terrain(SOURCE, terrain_dir), SOURCE_WALKS, name="walks", skip_failed=True)
     lib.terrain = SOURCE
@@ -179,7 +191,7 @@ def _play(course, terrain_dir, cfg, make_plan, policy) -> Row:
 def run_library(course, source: SourceLibrary, terrain_dir, cfg) -> Row:
     from common.terrain import load_terrain
     from planner.plan import PlanConfig, plan_from_library
-    src = load_terrain(source.terrain_spec, terrain_dir)
+    src = load_terrain(source.terrain_spec, terrain_dir) if source.terrain_spec else None
 
     def make(terrain, stance):
         res = plan_from_library(source.library, src, terrain, stance, course.goal,
