@@ -20,8 +20,19 @@ DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0"
 log = logging.getLogger(__name__)
 
 
+# A PLAN is hundreds of kilobytes of UDP fragments: with the kernel's default socket buffer
+# (about 200 kB) a reader that is a few milliseconds late loses one, and with it the message.
+RECV_BUF_SIZE = 4 * 1024 * 1024
+
+
 def lcm_url(url: str | None = None) -> str:
-    return url or os.environ.get("LCM_DEFAULT_URL") or DEFAULT_URL
+    """The LCM URL to open: the one given, else LCM_DEFAULT_URL, else DESIGN.md's default;
+    a udpm URL without recv_buf_size gets RECV_BUF_SIZE (the kernel caps it at
+    net.core.rmem_max)."""
+    url = url or os.environ.get("LCM_DEFAULT_URL") or DEFAULT_URL
+    if url.startswith("udpm://") and "recv_buf_size=" not in url:
+        url += ("&" if "?" in url else "?") + f"recv_buf_size={RECV_BUF_SIZE}"
+    return url
 
 
 def free_udp_port() -> int:

@@ -85,11 +85,11 @@ def add_transfer(sub):
 
 def _library_paths(values) -> list[str]:
     """--library values as files: a folder gives its *.npz, a glob pattern its matches (so
-    that one launch-file variable can name the shipped set); empty values are none."""
+    that one launch-file variable can name the shipped set); empty values and "none" are none."""
     import glob
     out = []
     for v in values or []:
-        if not v:
+        if not v or v == "none":
             continue
         if Path(v).is_dir():
             found = sorted(str(p) for p in Path(v).glob("*.npz"))

@@ -30,6 +30,7 @@ class GraphConfig:
     joined: float = 0.02                # every foot this close: no planned step needed, m
     progress: float = 0.01              # a step "ends nearer the goal" by at least this, m
     gap_successors: int = 2             # planned bridges across a gap from one node
+    direct_goal: bool = True            # an edge start -> goal by the footstep planner alone
     max_gap: float = 2.0                # sum of foot distances beyond which no edge is tried, m
     goal_gap: float = 0.8               # the goal is tried from every node this near it (same metric)
     edge_expansions: int = 400          # footstep-planner budget per edge
@@ -138,7 +139,14 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
                     if len(more) >= c.gap_successors:
                         break
             edges += more
-        if dg <= c.goal_gap or p in nearest_goal:
+        if p == g.START and c.direct_goal:
+            # Beyond the paper: the footstep planner's own plan from the start to the goal,
+            # with its full budget, is an edge too: the search then never does worse than
+            # the planner alone, and takes library steps wherever they cost less.
+            edge = _fill(g, p, g.GOAL, final, planner, c, search=True)
+            if edge is not None:
+                edges.append(edge)
+        elif dg <= c.goal_gap or p in nearest_goal:
             edge = _fill(g, p, g.GOAL, final, edge_planner, c, search=True)
             if edge is not None:
                 edges.append(edge)

@@ -175,15 +175,16 @@ def test_bad_input_fails_with_a_reason_and_the_planner_keeps_serving(lcm_url, tm
         stop(proc)
 
 
-def test_the_stack_walks_a_plan_from_a_goal_to_the_goal_in_real_time(tmp_path, library_file):
-    """config/sim.toml with the planner: a GOAL becomes a PLAN, `play` walks it, in real time,
-    and the executor stands at the goal; everything checked from the recording."""
+def test_the_stack_walks_a_plan_from_a_goal_to_the_goal_in_real_time(tmp_path):
+    """config/sim.toml with the planner and the shipped library, on the logs course two of
+    the demonstrations crossed: a GOAL becomes a PLAN, `play` walks it, in real time, and the
+    executor stands at the goal; everything checked from the recording."""
     from lcmtypes import executor_command_t
     from tools.runlog import read_log
     from tools.stack import Stack
     from tools.teleop import parse_script
 
-    goal = (0.75, Y)
+    goal = (0.8, Y)
 
     def send_goal(stack, bus):
         # As a user would: once the planner says it is waiting for a goal (it transfers its
@@ -200,7 +201,7 @@ def test_the_stack_walks_a_plan_from_a_goal_to_the_goal_in_real_time(tmp_path, l
         m.utime, m.command = now_utime(), "play"
         bus.publish("EXECUTOR_COMMAND", m)
 
-    stack = Stack(COURSE, tmp_path / "plan.lcmlog", extra_env={"LIBRARY": str(library_file)})
+    stack = Stack("logs2_stones,logs3_stones", tmp_path / "plan.lcmlog")
     run = stack.run(parse_script("0 0 0 0\n60 0 0 0\n"), events=[(0.5, send_goal), (1.0, send_play)],
                     stop_when=lambda status: status.reason.startswith(("goal reached", "plan ")))
     assert run.stood_after is not None, run.output[-3000:]

@@ -250,11 +250,14 @@ def test_stack_recording_segments_into_the_executors_swings(tmp_path):
     assert swings >= 12
     # On a loaded machine the state can go stale for a moment: the executor holds, and the
     # swing it was in (its footstep counter then) is rightly dropped; every other is a step.
-    held = {k.step for k in ticks if k.mode in (M.MODE_HOLD, M.MODE_DAMP)}
+    first_walk = next(i for i, k in enumerate(ticks) if k.mode == M.MODE_WALK)
+    held = {k.step for k in ticks[first_walk:] if k.mode in (M.MODE_HOLD, M.MODE_DAMP)}
     assert len(held) <= 3, f"the executor held in {len(held)} footsteps: machine too loaded"
     assert all("mode hold" in d["reason"] or "mode damp" in d["reason"] or "gap" in d["reason"]
                for d in dropped), dropped
-    assert len(lib) == swings - len(held), (len(lib), swings, held, [d["reason"] for d in dropped])
+    # A hold between two swings drops nothing; one inside a swing drops that step.
+    assert swings - len(held) <= len(lib) <= swings, (len(lib), swings, held, [d["reason"] for d in dropped])
+    assert len(lib) + len(dropped) >= swings, (len(lib), len(dropped), swings)
     from common.terrain import load_terrain
     TERRAIN = load_terrain(STACK_COURSE)
     lags = []
