@@ -178,7 +178,7 @@ def test_search_fills_a_gap_and_leaves_steps_that_lead_away(course):
 
 def test_search_says_when_nothing_reaches_the_goal(course):
     p, S, F = _crawl(course, 0.25, 0.6, 0.305)
-    g = build_graph(S, F, stance(course, 0.25, 0.305), (1.5, 0.305), 0.05, FootstepPlanner(course),
-                    GraphConfig(edge_expansions=10))
+    g = build_graph(S, F, stance(course, 0.25, 0.305), (1.5, 0.305), 0.05,
+                    FootstepPlanner(course, FootstepConfig(max_expansions=10)), GraphConfig(edge_expansions=10))
     with pytest.raises(SearchError, match="no path to the goal"):
         search(g, planned_step_cost=3.0, max_stride=0.11)
