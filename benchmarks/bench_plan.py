@@ -37,7 +37,8 @@ def walks_for(terrain, steps: int):
         y = ymin + 0.15 + (ymax - ymin - 0.3) * k / 6
         yaw = (-0.15, 0.0, 0.15)[k % 3]
         x0 = xmin + 0.25 + (span - length) * (k % 4) / 3
-        out.append((x0, y, yaw, x0 + length, y + np.tan(yaw) * length))
+        y1 = float(np.clip(y + np.tan(yaw) * length, ymin + 0.15, ymax - 0.15))
+        out.append((x0, y, yaw, x0 + length, y1))
     return out
 
 

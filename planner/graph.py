@@ -11,6 +11,7 @@ out.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ class GraphConfig:
     max_gap: float = 2.0                # sum of foot distances beyond which no edge is tried, m
     goal_gap: float = 0.8               # the goal is tried from every node this near it (same metric)
     edge_expansions: int = 400          # footstep-planner budget per edge
+    bridge_expansions: int = 150        # ... per bridge across a gap
     edge_time: float = 1.0              # s per edge: a bound for a stalled machine; expansions bind first
 
 
@@ -112,6 +114,9 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
     edge_cfg = type(fplan)(**{**fplan.__dict__, "max_expansions": c.edge_expansions,
                               "time_budget": c.edge_time})
     edge_planner = FootstepPlanner(planner.terrain, edge_cfg, planner.model)
+    # A bridge that finds nothing costs its whole budget, and there are other ways across.
+    bridge_planner = FootstepPlanner(planner.terrain, dataclasses.replace(edge_cfg, max_expansions=c.bridge_expansions),
+                                     planner.model)
     for k, p in enumerate(sources):
         final = g.final_feet(p)
         d = foot_distance(final[None], S) if n else np.zeros(0)
@@ -133,7 +138,7 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
             more = [e for e in (_fill(g, p, q, final, edge_planner, c, search=False) for q in ahead)
                     if e is not None]
             for q in ahead if not more else ():
-                e = _fill(g, p, q, final, edge_planner, c, search=True)
+                e = _fill(g, p, q, final, bridge_planner, c, search=True)
                 if e is not None:
                     more.append(e)
                     if len(more) >= c.gap_successors:
