@@ -25,6 +25,17 @@ def step_traces(step):
     return step.body_pos, feet
 
 
+def draw_step(ax, st):
+    """One step as the paper draws it: the body's trace (black), the moving feet's traces,
+    crosses at the four feet where it starts."""
+    body, feet = step_traces(st)
+    ax.plot(body[:, 0], body[:, 1], "-", color="k", lw=1.0)
+    for leg in range(4):
+        ax.plot(st.start_feet[leg, 0], st.start_feet[leg, 1], "x", color=LEG_COLOURS[leg], ms=4, mew=1.0)
+        if st.n and not st.stance[:, leg].all():
+            ax.plot(feet[:, leg, 0], feet[:, leg, 1], "-", color=LEG_COLOURS[leg], lw=1.0)
+
+
 def plot_steps(ax, library, terrain=None, region=None, label_scores: bool = False):
     """Draw the steps of `library` (over `terrain`'s height map when given) on `ax`.
 
@@ -34,12 +45,7 @@ def plot_steps(ax, library, terrain=None, region=None, label_scores: bool = Fals
     if terrain is not None:
         plot_heightmap(ax, terrain, colorbar=False)
     for st in library.steps:
-        body, feet = step_traces(st)
-        ax.plot(body[:, 0], body[:, 1], "-", color="k", lw=1.0)
-        for leg in range(4):
-            ax.plot(st.start_feet[leg, 0], st.start_feet[leg, 1], "x", color=LEG_COLOURS[leg], ms=4, mew=1.0)
-            if not st.stance[:, leg].all():
-                ax.plot(feet[:, leg, 0], feet[:, leg, 1], "-", color=LEG_COLOURS[leg], lw=1.0)
+        draw_step(ax, st)
         if label_scores and st.origin == "transferred":
             c = st.start_feet.mean(axis=0)
             ax.annotate(f"{st.source_step}", (c[0], c[1]), fontsize=5, color="k")
@@ -92,12 +98,7 @@ def plot_plan(ax, library, terrain=None, goal=None):
             pb = np.array(planned_body)
             ax.plot(pb[:, 0], pb[:, 1], "--", color="k", lw=0.8)
             planned_body = []
-        body, feet = step_traces(st)
-        ax.plot(body[:, 0], body[:, 1], "-", color="k", lw=1.0)
-        for leg in range(4):
-            ax.plot(st.start_feet[leg, 0], st.start_feet[leg, 1], "x", color=LEG_COLOURS[leg], ms=4, mew=1.0)
-            if not st.stance[:, leg].all():
-                ax.plot(feet[:, leg, 0], feet[:, leg, 1], "-", color=LEG_COLOURS[leg], lw=1.0)
+        draw_step(ax, st)
     if len(planned_body) > 1:
         pb = np.array(planned_body)
         ax.plot(pb[:, 0], pb[:, 1], "--", color="k", lw=0.8)
