@@ -420,17 +420,31 @@ def test_started_off_the_start_the_integral_controller_brings_it_to_the_end(walk
     assert y_on < y_off
 
 
-def test_the_library_moved_with_the_course_walks_the_moved_course(walk):
+def test_the_library_transferred_onto_the_moved_course_walks_it_to_the_moved_end():
+    """A shipped demonstration (data/libraries: rocks course, lane 0) transferred by its
+    height features onto its course moved by a rigid motion, searched from a nominal stance
+    near the moved start to the moved end, and played: it reaches the moved end."""
+    from pathlib import Path
     from common.terrain import load_terrain
+    from planner.plan import nominal_stance, plan_from_library
     from planner.synthetic import moved_terrain
-    lib, run, _ = walk
-    terrain, T = moved_terrain(load_terrain(TERRAIN), dx=0.15, dy=0.1, angle=0.2)
-    moved = Library([s.transformed(T) for s in lib.steps], name="moved", goal=T.apply(lib.goal),
-                    goal_tolerance=lib.goal_tolerance)
-    x, y, _ = T.apply(np.array([WALK_START[0], WALK_START[1], 0.0]))
-    res = _playback(moved, terrain=terrain, start=(x, y, WALK_START[2] + 0.2), plan_id=8)
-    assert not res.fell and res.goal_reached, res.reason
-    assert np.linalg.norm(res.end[:2] - T.apply(run.end)[:2]) < 0.03
+    from tools.harness import Harness
+    lib = Library.load(Path(__file__).resolve().parents[1] / "data" / "libraries" / "rocks-lane30-0deg.npz")
+    terrain, T = moved_terrain(load_terrain(lib.terrain), dx=0.15, dy=0.1, angle=0.2)
+    x, y, _ = T.apply(np.r_[lib.steps[0].start_feet[:, :2].mean(axis=0), 0.0])
+    end = T.apply(np.r_[lib.steps[-1].final_feet()[:, :2].mean(axis=0), 0.0])[:2]
+    res = plan_from_library(lib, None, terrain, nominal_stance(terrain, x, y, 0.2), end)
+    moved = [s for s in res.library.steps if s.origin != "planned"]
+    assert len(moved) >= 0.8 * len(lib)                      # the demonstration, moved
+    for s in moved:
+        src = lib.steps[s.source_step]
+        assert np.abs(s.start_feet - T.apply(src.start_feet)).max() < 0.01
+    h = Harness(terrain, start=(x, y, 0.2))
+    h.stand(3.0)
+    h.load_plan(res.library, plan_id=8)
+    out = h.play(90.0)
+    assert not out.fell and out.goal_reached, out.reason
+    assert out.steps_played >= 0.8 * len(lib)
 
 
 def test_a_plan_with_planned_gaps_switches_between_recorded_and_planned_steps(walk):
