@@ -26,7 +26,7 @@ from lcmtypes import executor_status_t, joint_command_t
 
 from .gait import CrawlGait, GaitConfig
 from .playback import IntegralController, PlaybackConfig, Transition, pose_error, sample_at
-from .policy import NearestStepPolicy
+from .policy import Choice, NearestStepPolicy
 from .statics import gravity_torques
 from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action
 from .spline import CubicSpline
@@ -290,6 +290,24 @@ class PlaybackState(ModeState):
         self.policy = NearestStepPolicy(library.start_feet()) if library is not None else None
         self.index = -1
 
+    def _planned_reach(self, step, feet) -> float:
+        """A planned step is walked by the crawl from wherever the feet are: what must be
+        near is its swing foot's foothold, within a stride of that foot."""
+        leg = int(np.argmax(np.linalg.norm(step.end_feet - step.start_feet, axis=1)))
+        return float(np.linalg.norm(step.end_feet[leg, :2] - feet[leg, :2]))
+
+    def _following(self, feet):
+        """The step after the one just walked, when it is a planned step within reach: a
+        plan's planned steps have no recorded start stance to be nearest by, only their
+        place in the search's order (recorded steps are chosen by distance, as the paper's)."""
+        k = self.index + 1
+        if self.index < 0 or k >= len(self.library) or self.policy.done[k]:
+            return None
+        step = self.library[k]
+        if step.n != 0 or self._planned_reach(step, feet) > self.cfg.max_planned_reach:
+            return None
+        return Choice(k, float(self.policy.distances(feet)[k]))
+
     def _choose(self, inp):
         c = self.core
         if c.plan is not self.library:                   # a newer plan: from here on, that one
@@ -299,14 +317,14 @@ class PlaybackState(ModeState):
         if choice.index < 0:
             self._finish(M.MODE_STAND, f"library done: all {len(self.library)} steps walked")
             return
+        following = self._following(feet)
+        if following is not None:
+            choice = following
         step = self.library[choice.index]
         if step.n == 0:
-            # A planned step is walked by the crawl from wherever the feet are: what must be
-            # near is its swing foot's foothold, within a stride of that foot.
-            leg = int(np.argmax(np.linalg.norm(step.end_feet - step.start_feet, axis=1)))
-            reach = float(np.linalg.norm(step.end_feet[leg, :2] - feet[leg, :2]))
+            reach = self._planned_reach(step, feet)
             if reach > self.cfg.max_planned_reach:
-                self._finish(M.MODE_STAND, f"stopped: the nearest step ({choice.index}, planned) puts "
+                self._finish(M.MODE_STAND, f"stopped: the next step ({choice.index}, planned) puts "
                              f"its foot {reach:.3f} m from where it is (bound {self.cfg.max_planned_reach:g} m)")
                 return
         elif choice.distance > self.cfg.max_start_distance:
