@@ -22,7 +22,7 @@ from common.errors import TrajlibError
 from lcmtypes import body_pose_t, executor_status_t, goal_t, joint_state_t
 
 from .plan import PlanError
-from .service import DONE, FAILED, IDLE, PLANNING, Cancelled, PlannerService, ServiceConfig, status_message
+from .service import DONE, FAILED, IDLE, PLANNING, Cancelled, PlannerService, status_message
 
 log = logging.getLogger("planner")
 

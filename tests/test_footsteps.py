@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.errors import KinematicsError
-from common.frames import Pose, quat_from_rpy, stance_frame
+from common.frames import Pose, quat_from_rpy
 from common.kinematics import feet_body, leg_ik
 from common.model import standing_pose
 from common.terrain import load_terrain

@@ -4,7 +4,6 @@ of its two terrains, every step demonstrated there comes back within 1 cm and 2 
 where it was recorded (the paper's Fig. 8). Works on a fresh clone: the libraries carry their
 height features and the boards are in data/boards."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -14,7 +14,7 @@ from common.library import Library
 from common.terrain import load_terrain, project_board, real_board
 from planner.__main__ import main as planner_main
 from common.frames import stance_frame
-from planner.features import GRID, PCABasis, PlannerError, raw_window, window_inside
+from planner.features import GRID, PCABasis, PlannerError, raw_window
 from planner import synthetic
 from planner.transfer import (CandidateSpec, Progress, fast_candidates, lattice, reference_candidates,
                               transfer, transfer_library)
