@@ -111,6 +111,10 @@ class Inputs:
 
     def receive(self, channel: str, msg, t: float) -> str | None:
         """A decoded message on `channel` arrived at t; the reason it was refused, or None."""
+        if channel == "PLAN" and msg.plan_id and self._plan is not None and msg.plan_id == self._plan.plan_id:
+            with self._lock:                     # the planner sends a plan again until acknowledged
+                self.received[channel] += 1
+            return None
         why = VALIDATORS[channel](msg, channel)
         plan = None
         if why is None and channel == "PLAN":

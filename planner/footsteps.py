@@ -134,7 +134,8 @@ _TABLES: dict = {}
 
 
 def _leg_table(model) -> _LegTable:
-    t = _TABLES.get(id(model))
+    hit = _TABLES.get(id(model))
+    t = hit[1] if hit is not None and hit[0] is model else None
     if t is None:
         legs = model.legs
         t = _LegTable(np.array([g.hip for g in legs]), np.array([g.pitch_offset[1] for g in legs]),
@@ -143,7 +144,7 @@ def _leg_table(model) -> _LegTable:
                       np.array([math.atan2(-g.foot_offset[0], -g.foot_offset[2]) for g in legs]),
                       np.array([True, True, False, False]),
                       np.asarray(model.q_min, float).reshape(4, 3), np.asarray(model.q_max, float).reshape(4, 3))
-        _TABLES[id(model)] = t
+        _TABLES[id(model)] = (model, t)        # the model kept alive: its id is never reused
     return t
 
 

@@ -111,8 +111,7 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
     dgs = goal_distance(np.concatenate([F, g.start_feet[None]]), g.goal, g.tolerance)
     nearest_goal = {sources[i] for i in np.argsort(dgs)[:c.successors]}
     fplan = planner.cfg
-    edge_cfg = type(fplan)(**{**fplan.__dict__, "max_expansions": c.edge_expansions,
-                              "time_budget": c.edge_time})
+    edge_cfg = dataclasses.replace(fplan, max_expansions=c.edge_expansions, time_budget=c.edge_time)
     edge_planner = FootstepPlanner(planner.terrain, edge_cfg, planner.model)
     # A bridge that finds nothing costs its whole budget, and there are other ways across.
     bridge_planner = FootstepPlanner(planner.terrain, dataclasses.replace(edge_cfg, max_expansions=c.bridge_expansions),

@@ -66,7 +66,7 @@ class PlannerShell:
                 self.counters["bad_goals"] += 1
                 self.counters["last_bad_goal"] = str(e)
                 log.warning("GOAL refused: %s", e)
-                self._set(FAILED, f"bad goal: {e}", None)
+                self._set(FAILED, f"bad goal: {e}", None, self.outcome)   # a held plan is still delivered
                 return
             self._generation += 1
             self._pending = (self._generation, goal)
@@ -93,7 +93,13 @@ class PlannerShell:
             if job is None:
                 continue
             generation, goal = job
-            self._plan(generation, goal)
+            try:
+                self._plan(generation, goal)
+            except Exception as e:              # never a dead worker behind a live process
+                log.exception("planning failed")
+                with self._lock:
+                    if generation == self._generation:
+                        self._set(FAILED, f"planning failed: {type(e).__name__}: {e}", goal)
 
     def _start_stance(self):
         """The robot's stance now; a goal that arrives with the planner's start (or a state

@@ -96,6 +96,11 @@ class PlannerService:
 
     # -- planning
 
+    @property
+    def transfer_done(self) -> bool:
+        """The library is on this terrain already (the next plan costs no transfer)."""
+        return self.library is None or (self.terrain.name, self.library.name, len(self.library)) in self._transferred
+
     def transferred(self, progress=None) -> Library:
         """The library on this terrain (transferred once, then cached); an empty library
         when the planner has none (it then plans with the footstep planner alone)."""
@@ -121,13 +126,17 @@ class PlannerService:
             if cancelled():
                 raise Cancelled("a newer goal replaced this one")
         try:
+            cached = self.transfer_done
             lib = self.transferred()
+            transfer_s = 0.0 if cached else self.transfer_s
             if self.library is not None and len(lib) == 0:
                 raise PlanError(f"no step of {self.library.name or 'the library'} ({len(self.library)} steps) "
                                 f"matched on {self.terrain.name}: nothing to plan with")
             res = plan_transferred(lib, self.terrain, start_feet, goal.pos, cfg, plan_id, progress,
-                                   {"transfer": self.transfer_s})
-        except PlanError as e:
+                                   {"transfer": transfer_s})
+        except Cancelled:
+            raise
+        except TrajlibError as e:           # PlanError, and what transfer or the graph raise
             return Outcome(FAILED, str(e))
         res.report["timings_s"]["total"] = round(time.perf_counter() - t0, 4)
         return Outcome(DONE, f"plan of {len(res.library)} steps", res.library, res.report)

@@ -432,3 +432,21 @@ def test_the_executor_process_plays_a_plan_on_command(lcm_url):
         if proc.poll() is None:
             proc.terminate()
         proc.communicate(timeout=10)
+
+
+def test_a_plan_sent_again_is_not_taken_again():
+    """The planner sends a PLAN again until EXECUTOR_STATUS reports its id: a copy of the plan
+    held keeps the one held (playback's progress through it is not reset); a new id replaces it."""
+    from common.library import Library
+    from common.terrain import load_terrain
+    from executor.inputs import Inputs
+    from planner.synthetic import standing_step
+    step = standing_step(load_terrain("flat"), 0.3, 0.3, 0.0)
+    inputs = Inputs()
+    assert inputs.receive("PLAN", Library([step], plan_id=5).to_lcm(), 0.0) is None
+    held = inputs.plan
+    assert held is not None and held.plan_id == 5
+    inputs.receive("PLAN", Library([step], plan_id=5).to_lcm(), 0.5)
+    assert inputs.plan is held
+    inputs.receive("PLAN", Library([step, step], plan_id=6).to_lcm(), 1.0)
+    assert inputs.plan is not held and inputs.plan.plan_id == 6 and len(inputs.plan) == 2

@@ -13,6 +13,8 @@ import shutil
 import sys
 from pathlib import Path
 
+from common.bus import lcm_url
+
 
 def logger_executable() -> str:
     exe = Path(sys.executable).with_name("lcm-logger")
@@ -37,9 +39,7 @@ def main(argv=None) -> int:
         cmd.append("--force")
     if args.channels:
         cmd += ["--channel", args.channels]
-    url = os.environ.get("LCM_DEFAULT_URL")
-    if url:
-        cmd += ["--lcm-url", url]
+    cmd += ["--lcm-url", lcm_url()]          # the same URL (and receive buffer) as every Bus
     cmd.append(str(out))
     os.execv(cmd[0], cmd)
 

@@ -33,11 +33,13 @@ def _die_with_parent(sig: int):
     if not sys.platform.startswith("linux"):
         return None
     import ctypes
-    libc = ctypes.CDLL(None, use_errno=True)
+    prctl = ctypes.CDLL(None, use_errno=True).prctl     # looked up here, not in the forked child
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
     parent = os.getpid()
+    signum = int(sig)
 
     def setup():
-        libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        prctl(PR_SET_PDEATHSIG, signum, 0, 0, 0)
         if os.getppid() != parent:          # the launcher died before the prctl took effect
             os._exit(1)
     return setup
