@@ -20,9 +20,9 @@ LIMP, STAND, WALK, DAMP, ESTOP, HOLD = (M.MODE_LIMP, M.MODE_STAND, M.MODE_WALK, 
 class PerfectRobot:
     """Joints follow the set-points exactly; the body sits where the feet put it."""
 
-    def __init__(self, q=None):
+    def __init__(self, q=None, body=None):
         self.q = standing_pose() if q is None else np.array(q, float)
-        self.body = Pose(np.array([0.3, 0.3, 0.145]), np.array([1.0, 0, 0, 0]))
+        self.body = body or Pose(np.array([0.3, 0.3, 0.145]), np.array([1.0, 0, 0, 0]))
 
     def input(self, t, **kw):
         args = dict(t=t, q=self.q.copy(), qd=np.zeros(12), joint_age=0.0, body=self.body,

@@ -16,9 +16,10 @@ from common.frames import Pose, quat_from_rpy, quat_to_rpy
 from common.kinematics import feet_body, feet_world
 from common.library import Library, Step
 from common.model import load_model, standing_pose
-from executor.core import ExecutorConfig, ExecutorCore, TickInput
+from executor.core import ExecutorConfig, ExecutorCore
 from executor.playback import IntegralController, PlaybackConfig, Transition, lerp_pose, sample_at
 from lcmtypes import executor_status_t, joint_command_t
+from test_executor_core import PerfectRobot
 
 M = executor_status_t
 MODEL = load_model()
@@ -166,26 +167,6 @@ def test_sample_at_interpolates_between_samples():
 
 # ---------------------------------------------------------------- the mode, on a perfect robot
 
-class PerfectRobot:
-    """Joints follow the set-points exactly; the body goes where the controller wants it."""
-
-    def __init__(self, body=None):
-        self.q = standing_pose()
-        self.body = body or Pose(np.array([0.3, 0.3, 0.145]), np.array([1.0, 0, 0, 0]))
-
-    def input(self, t, **kw):
-        args = dict(t=t, q=self.q.copy(), qd=np.zeros(12), joint_age=0.0, body=self.body,
-                    pose_valid=True, pose_age=0.0)
-        args.update(kw)
-        return TickInput(**args)
-
-    def apply(self, out):
-        if out.command.mode == joint_command_t.MODE_PD:
-            self.q = out.command.q_des.copy()
-            if out.body_target is not None:
-                self.body = out.body_target
-
-
 def standing_steps_library(n=6, goal=True, stride=0.01):
     """Steps standing in place one after the other a centimetre apart: each ends where the
     next starts (whatever a perfect robot does with them)."""
@@ -326,7 +307,7 @@ def test_a_step_ending_far_from_its_recorded_end_aborts():
         def apply(self, out):
             if out.command.mode == joint_command_t.MODE_PD:
                 self.q = out.command.q_des.copy()
-    lazy = Lazy(robot.body)
+    lazy = Lazy(body=robot.body)
     lazy.q = robot.q
     outs, t = _play(core, lazy, t, 3.0, plan=lib, first="play")
     assert outs[-1].mode == M.MODE_STAND and "aborted after step 0" in core.reason

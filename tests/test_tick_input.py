@@ -305,133 +305,107 @@ def test_the_shell_step_damps_when_its_input_cannot_be_built(lcm_url):
 
 # ------------------------------------------------------------------ the process
 
-def test_the_executor_process_survives_bad_teleop_while_standing(lcm_url):
+class StandingExecutor:
     """`python -m executor` on a private LCM port, fed a standing robot's JOINT_STATE and
-    BODY_POSE at 100 Hz: TELEOP vx = inf is refused and counted in EXECUTOR_STATUS, and the
-    process stands on."""
-    import os
-    import subprocess
-    import sys
-    import threading
+    BODY_POSE at 100 Hz; EXECUTOR_STATUS and EXECUTOR_TICK recorded. A context manager: on
+    exit the feeding stops and the process's output is in `out`."""
 
-    from common.bus import Bus
-    from pathlib import Path
+    def __init__(self, lcm_url):
+        import os
+        import subprocess
+        import sys
+        import threading
+        from pathlib import Path
 
-    repo = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, LCM_DEFAULT_URL=lcm_url, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "executor", "--duration", "30"], cwd=repo, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    bus = Bus(lcm_url)
-    status = []
-    bus.subscribe("EXECUTOR_STATUS", executor_status_t, lambda m, ch: status.append(m))
-    bus.start()
-    stop = threading.Event()
-    js, bp = state_messages(PerfectRobot())
+        from common.bus import Bus
+        from lcmtypes import executor_tick_t
+        env = dict(os.environ, LCM_DEFAULT_URL=lcm_url, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen([sys.executable, "-m", "executor", "--duration", "30"],
+                                     cwd=Path(__file__).resolve().parents[1], env=env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.bus = Bus(lcm_url)
+        self.status, self.ticks = [], []
+        self.bus.subscribe("EXECUTOR_STATUS", executor_status_t, lambda m, ch: self.status.append(m))
+        self.bus.subscribe("EXECUTOR_TICK", executor_tick_t, lambda m, ch: self.ticks.append(m))
+        self.bus.start()
+        self._stop = threading.Event()
+        self._js, self._bp = state_messages(PerfectRobot())
+        self._pub = threading.Thread(target=self._publish_state, daemon=True)
+        self._pub.start()
+        self.out = ""
 
-    def publish_state():
-        while not stop.is_set():
-            bus.publish("JOINT_STATE", js)
-            bus.publish("BODY_POSE", bp)
+    def _publish_state(self):
+        while not self._stop.is_set():
+            self.bus.publish("JOINT_STATE", self._js)
+            self.bus.publish("BODY_POSE", self._bp)
             time.sleep(0.01)
-    pub = threading.Thread(target=publish_state, daemon=True)
-    pub.start()
 
-    def wait_for(cond, seconds):
+    def wait_for(self, cond, seconds):
+        """The newest EXECUTOR_STATUS once cond holds for it, or None after `seconds`."""
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            if status and cond(status[-1]):
-                return status[-1]
+            if self.status and cond(self.status[-1]):
+                return self.status[-1]
             time.sleep(0.05)
         return None
-    try:
-        st = wait_for(lambda m: m.reason == "standing", 20.0)
-        assert st is not None, (status[-1].reason if status else "no EXECUTOR_STATUS", proc.poll())
+
+    def standing(self):
+        st = self.wait_for(lambda m: m.reason == "standing", 20.0)
+        assert st is not None, (self.status[-1].reason if self.status else "no EXECUTOR_STATUS", self.proc.poll())
+        return st
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._pub.join(1.0)
+        self.bus.close()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        self.out = self.proc.communicate(timeout=10)[0]
+        return False
+
+
+def test_the_executor_process_survives_bad_teleop_while_standing(lcm_url):
+    """TELEOP vx = inf is refused and counted in EXECUTOR_STATUS, and the process stands on."""
+    with StandingExecutor(lcm_url) as ex:
+        ex.standing()
         for _ in range(5):
-            bus.publish("TELEOP", teleop(math.inf))
+            ex.bus.publish("TELEOP", teleop(math.inf))
             time.sleep(0.02)
-        st = wait_for(lambda m: m.bad_teleop >= 5, 3.0)
+        st = ex.wait_for(lambda m: m.bad_teleop >= 5, 3.0)
         assert st is not None and st.last_bad_message == "TELEOP.vx = inf is not finite"
         assert st.bad_messages == st.bad_teleop and st.tick_errors == 0
         time.sleep(0.3)
-        assert proc.poll() is None
-        assert status[-1].mode == M.MODE_STAND and status[-1].joints_fresh and status[-1].pose_fresh
-    finally:
-        stop.set()
-        pub.join(1.0)
-        bus.close()
-        if proc.poll() is None:
-            proc.terminate()
-        out = proc.communicate(timeout=10)[0]
-    assert "TELEOP refused: TELEOP.vx = inf is not finite" in out
-    assert out.count("TELEOP refused") == 1                 # logged once, rate-limited
+        assert ex.proc.poll() is None
+        last = ex.status[-1]
+        assert last.mode == M.MODE_STAND and last.joints_fresh and last.pose_fresh
+    assert "TELEOP refused: TELEOP.vx = inf is not finite" in ex.out
+    assert ex.out.count("TELEOP refused") == 1                 # logged once, rate-limited
 
 
 def test_the_executor_process_plays_a_plan_on_command(lcm_url):
-    """`python -m executor` subscribes PLAN: a plan published by hand is held (its id in
+    """The process subscribes PLAN: a plan published by hand is held (its id in
     EXECUTOR_STATUS.plan_id) and `EXECUTOR_COMMAND play` enters playback, whose plan id and
     step go out in EXECUTOR_TICK."""
-    import os
-    import subprocess
-    import sys
-    import threading
-    from pathlib import Path
-
-    from common.bus import Bus
-    from lcmtypes import executor_tick_t
     from test_playback import standing_steps_library
-
-    repo = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, LCM_DEFAULT_URL=lcm_url, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "executor", "--duration", "30"], cwd=repo, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    bus = Bus(lcm_url)
-    status, ticks = [], []
-    bus.subscribe("EXECUTOR_STATUS", executor_status_t, lambda m, ch: status.append(m))
-    bus.subscribe("EXECUTOR_TICK", executor_tick_t, lambda m, ch: ticks.append(m))
-    bus.start()
-    stop = threading.Event()
-    robot = PerfectRobot()
-    js, bp = state_messages(robot)
-
-    def publish_state():
-        while not stop.is_set():
-            bus.publish("JOINT_STATE", js)
-            bus.publish("BODY_POSE", bp)
-            time.sleep(0.01)
-    pub = threading.Thread(target=publish_state, daemon=True)
-    pub.start()
-
-    def wait_for(cond, seconds):
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            if status and cond(status[-1]):
-                return status[-1]
-            time.sleep(0.05)
-        return None
-    try:
-        st = wait_for(lambda m: m.reason == "standing", 20.0)
-        assert st is not None, (status[-1].reason if status else "no EXECUTOR_STATUS", proc.poll())
+    with StandingExecutor(lcm_url) as ex:
+        st = ex.standing()
         assert st.plan_id == 0
         lib = standing_steps_library(n=6, goal=False)
         lib.plan_id = 77
-        bus.publish("PLAN", lib.to_lcm(1))
-        st = wait_for(lambda m: m.plan_id == 77, 3.0)
+        ex.bus.publish("PLAN", lib.to_lcm(1))
+        st = ex.wait_for(lambda m: m.plan_id == 77, 3.0)
         assert st is not None and st.mode == M.MODE_STAND      # held, not walked without `play`
         cmd = executor_command_t()
         cmd.utime, cmd.command = 2, "play"
-        bus.publish("EXECUTOR_COMMAND", cmd)
-        st = wait_for(lambda m: m.mode == M.MODE_PLAYBACK, 3.0)
-        assert st is not None, status[-1].reason
+        ex.bus.publish("EXECUTOR_COMMAND", cmd)
+        st = ex.wait_for(lambda m: m.mode == M.MODE_PLAYBACK, 3.0)
+        assert st is not None, ex.status[-1].reason
         assert st.plan_id == 77 and st.bad_messages == 0 and st.tick_errors == 0
         time.sleep(0.2)
-        assert any(t.plan_id == 77 and t.plan_step >= 0 for t in ticks)
-    finally:
-        stop.set()
-        pub.join(1.0)
-        bus.close()
-        if proc.poll() is None:
-            proc.terminate()
-        proc.communicate(timeout=10)
+        assert any(t.plan_id == 77 and t.plan_step >= 0 for t in ex.ticks)
 
 
 def test_a_plan_sent_again_is_not_taken_again():

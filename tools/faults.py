@@ -37,6 +37,7 @@ from common.frames import quat_to_rpy
 from lcmtypes import executor_status_t, joint_state_t
 
 from .launch import Launcher
+from .supervisor import proc_stats
 from .stack import SIM_LAUNCH, Stack
 from .teleop import parse_script
 
@@ -564,18 +565,7 @@ def frame_times(frames, since_utime):
 # ---- the launcher's own death ----------------------------------------------------------------
 
 def children_of(pid: int) -> list[int]:
-    out = []
-    for entry in os.scandir("/proc"):
-        if entry.name.isdigit():
-            try:
-                with open(f"/proc/{entry.name}/stat", "rb") as f:
-                    stat = f.read()
-            except OSError:
-                continue
-            fields = stat[stat.rfind(b")") + 2:].split()
-            if int(fields[1]) == pid:
-                out.append(int(entry.name))
-    return out
+    return [child for child, fields in proc_stats() if len(fields) >= 2 and int(fields[1]) == pid]
 
 
 def alive(pid: int) -> bool:

@@ -63,6 +63,20 @@ def describe_status(returncode: int) -> str:
         return f"was killed by signal {-returncode}"
 
 
+def proc_stats():
+    """(pid, the fields of /proc/PID/stat after "(comm)": state, ppid, pgrp, ...) of every
+    process; comm may contain spaces and parentheses, so the fields start after the last ")"."""
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat", "rb") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        yield int(entry.name), stat[stat.rfind(b")") + 2:].split()
+
+
 def group_alive(pgid: int) -> bool:
     """Whether process group `pgid` still has a member that is not a zombie.
 
@@ -77,19 +91,8 @@ def group_alive(pgid: int) -> bool:
         return True
     if not os.path.isdir("/proc/self"):
         return True
-    for entry in os.scandir("/proc"):
-        if not entry.name.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry.name}/stat", "rb") as f:
-                stat = f.read()
-        except OSError:
-            continue
-        # "pid (comm) state ppid pgrp ..."; comm may contain spaces and parentheses.
-        fields = stat[stat.rfind(b")") + 2:].split()
-        if len(fields) >= 3 and int(fields[2]) == pgid and fields[0] not in (b"Z", b"X"):
-            return True
-    return False
+    return any(len(fields) >= 3 and int(fields[2]) == pgid and fields[0] not in (b"Z", b"X")
+               for _, fields in proc_stats())
 
 
 class _Output:
