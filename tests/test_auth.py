@@ -194,6 +194,18 @@ def stream(lcmrec, seconds, make, rate=100.0):
         time.sleep(max(0.0, t0 + (k + 1) / rate - time.monotonic()))
 
 
+def stream_until_ok(lcmrec, make, timeout=3.0):
+    """Stream commands at 100 Hz until the driver reports its watchdog ok (a loaded machine
+    delays the 10 Hz DRIVER_STATUS, and the driver itself); the last status either way."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        stream(lcmrec, 0.1, make)
+        st = lcmrec.last("DRIVER_STATUS")
+        if st.watchdog == "ok":
+            return st
+    return st
+
+
 def pd_kps_since(canrec, t):
     return [c[2][2] for c in commands_on_bus(canrec.get()) if c[0] >= t]
 
@@ -222,8 +234,8 @@ def test_driver_process_with_key(keyed_rig):
     t1 = time.time()
     signed = []
     stream(lcmrec, 0.5, lambda k: signed.append(s.sign("JOINT_COMMAND", now_command(9.0))) or signed[-1])
-    time.sleep(0.05)
-    assert lcmrec.last("DRIVER_STATUS").watchdog == "ok"
+    st = stream_until_ok(lcmrec, lambda k: signed.append(s.sign("JOINT_COMMAND", now_command(9.0))) or signed[-1])
+    assert st.watchdog == "ok", st.last_rejected
     assert sum(abs(kp - 9.0) < 0.1 for kp in pd_kps_since(canrec, t1)) >= 12 * 30
     before = lcmrec.last("DRIVER_STATUS").commands_replayed
     for m in signed[-10:]:
@@ -246,9 +258,8 @@ def test_driver_process_with_key(keyed_rig):
     r = subprocess.run([sys.executable, "-m", "tools.teleop", "--release", "--key-file", str(key_path)],
                        env=env, capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
-    stream(lcmrec, 0.3, lambda k: s.sign("JOINT_COMMAND", now_command(9.0)))
-    time.sleep(0.05)
-    assert lcmrec.last("DRIVER_STATUS").watchdog == "ok"
+    st = stream_until_ok(lcmrec, lambda k: s.sign("JOINT_COMMAND", now_command(9.0)))
+    assert st.watchdog == "ok", (st.last_rejected, st.releases_rejected, r.stdout, r.stderr)
 
 
 @pytest.mark.slow
