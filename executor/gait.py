@@ -86,6 +86,13 @@ class GaitConfig:
         return 4 * self.step_time
 
 
+#: Named gait settings (GaitConfig overrides) for benchmarks that compare gaits side by side:
+#: "crawl" is the crawl as it was before the continuous body motion (issue 16).
+GAIT_PRESETS: dict[str, dict] = {
+    "crawl": {},
+}
+
+
 @dataclass
 class GaitOutput:
     feet: np.ndarray        # (4, 3) world targets
