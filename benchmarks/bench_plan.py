@@ -7,7 +7,11 @@ The library: synthetic crawl walks (planner.synthetic.walking_library: seven wal
 different lanes and headings whose steps chain, as recorded walks do), cut to --steps
 steps, on the source course; it is transferred onto the modified course (the fast matcher
 and, in the same run, the reference matcher), the graph is built with the footstep planner
-filling its edges, and searched from the start to the goal at the far end. For comparison
+filling its edges, and searched from the start to the goal at the far end. When the shipped
+library (data/libraries: 171 steps in seven files, recorded on the project's logs and rocks
+courses, with their stored height features) is there, it is also transferred onto the
+modified course by both matchers in the same run (its own rows: it was not recorded on these
+boards, so few of its steps match and it cannot feed the graph, which needs the walks). For comparison
 the footstep planner alone plans from the start to the goal. Each phase's wall time is the
 median of --repeat runs; the machine is shared, so only large differences mean anything.
 """
@@ -25,6 +29,23 @@ import numpy as np
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "terrain" / "littledog"
 OWN = ("flat,rocks1,logs1,flat", "flat,rocks1,logs1,rocks2")
 REAL = ("real:A,real:B,real:C,real:E", "real:A,real:B,real:C,rocks2")
+SHIPPED = Path(__file__).resolve().parents[1] / "data" / "libraries"
+
+
+def shipped_library():
+    """The shipped library's seven files as one Library (None when data/libraries is absent)."""
+    from common.library import Library
+    files = sorted(SHIPPED.glob("*.npz")) if SHIPPED.is_dir() else []
+    if not files:
+        return None
+    libs = [Library.load(f) for f in files]
+    return Library([st for lib in libs for st in lib.steps], name="shipped", feature_info=libs[0].feature_info)
+
+
+def same_placements(a, b) -> bool:
+    """Both transferred libraries place the same source steps at the same places."""
+    return [s.source_step for s in a.steps] == [s.source_step for s in b.steps] and all(
+        np.allclose(x.start_feet, y.start_feet, rtol=0, atol=1e-9) for x, y in zip(a.steps, b.steps))
 
 
 def walks_for(terrain, steps: int):
@@ -42,12 +63,17 @@ def walks_for(terrain, steps: int):
     return out
 
 
-def timed(fn, repeat):
-    times, out = [], None
+def timed(fn, repeat, stats=None):
+    """Median wall time of `repeat` runs and the last result; `stats` (a dict) also gets
+    the best wall time and the median CPU time (all threads of the process)."""
+    times, cpus, out = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    if stats is not None:
+        stats.update(best=min(times), cpu=statistics.median(cpus))
     return statistics.median(times), out
 
 
@@ -84,8 +110,23 @@ def main(argv=None) -> int:
           f"start ({xmin + 0.25:.2f}, {y:.2f}), goal ({goal[0]:.2f}, {goal[1]:.2f}); "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
 
-    t_fast, (transferred, rep) = timed(lambda: transfer_library(lib, source, modified), args.repeat)
-    t_ref, (ref_lib, _) = timed(lambda: transfer_library(lib, source, modified, method="reference"), args.repeat)
+    fast_st, ref_st = {}, {}
+    t_fast, (transferred, rep) = timed(lambda: transfer_library(lib, source, modified), args.repeat, fast_st)
+    t_ref, (ref_lib, _) = timed(lambda: transfer_library(lib, source, modified, method="reference"),
+                                args.repeat, ref_st)
+    shipped, ship_rows = shipped_library(), []
+    if shipped is not None:
+        sf_st, sr_st = {}, {}
+        t_sf, (s_fast, _) = timed(lambda: transfer_library(shipped, None, modified), args.repeat, sf_st)
+        t_sr, (s_ref, _) = timed(lambda: transfer_library(shipped, None, modified, method="reference"),
+                                 args.repeat, sr_st)
+        ship_rows = [
+            ("transfer, shipped library, fast", f"{t_sf:8.3f}",
+             f"{len(s_fast)} of {len(shipped)} steps matched; best {sf_st['best']:.3f} s, CPU {sf_st['cpu']:.3f} s"),
+            ("transfer, shipped library, reference", f"{t_sr:8.3f}",
+             f"{len(s_ref)} matched; fast is {t_sr / max(t_sf, 1e-9):.1f} x faster; CPU {sr_st['cpu']:.3f} s; "
+             f"same placements: {'yes' if same_placements(s_fast, s_ref) else 'NO'}"),
+        ]
     config = PlanConfig()
     t_plan, res = timed(lambda: plan_transferred(transferred, modified, start, goal, config), args.repeat)
     r = res.report
@@ -97,9 +138,11 @@ def main(argv=None) -> int:
         fs = ("  failed", str(e))
 
     rows = [
-        ("transfer, fast matcher", f"{t_fast:8.3f}", f"{len(transferred)} of {len(lib)} steps matched"),
+        ("transfer, fast matcher", f"{t_fast:8.3f}", f"{len(transferred)} of {len(lib)} steps matched; best "
+         f"{fast_st['best']:.3f} s, CPU {fast_st['cpu']:.3f} s"),
         ("transfer, reference matcher", f"{t_ref:8.3f}",
-         f"{len(ref_lib)} matched; fast is {t_ref / max(t_fast, 1e-9):.1f} x faster"),
+         f"{len(ref_lib)} matched; fast is {t_ref / max(t_fast, 1e-9):.1f} x faster; CPU {ref_st['cpu']:.3f} s"),
+        *ship_rows,
         ("graph (edges by the footstep planner)", f"{r['timings_s']['graph']:8.3f}",
          f"{r['graph']['nodes']} nodes, {r['graph']['edges']} edges, {r['graph']['plans_tried']} plans "
          f"tried ({r['graph']['plans_failed']} failed)"),
@@ -113,7 +156,10 @@ def main(argv=None) -> int:
     print("-" * (w + 40))
     for a, b, c in rows:
         print(f"{a:<{w}}  {b}  {c}")
-    print(f"\ngoals: transfer under 0.25 s and 10 x the reference matcher; graph + search under 2 s "
+    same = same_placements(transferred, ref_lib)
+    print(f"\nfast and reference matchers place the same steps at the same places: {'yes' if same else 'NO'}; "
+          f"load average {os.getloadavg()[0]:.1f}")
+    print(f"goals: transfer under 0.25 s and 10 x the reference matcher; graph + search under 2 s "
           f"(t_plan as a whole {t_plan:.3f} s)")
     return 0
 

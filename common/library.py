@@ -120,17 +120,30 @@ class Step:
         Its stored height feature is dropped: it described the terrain where it was."""
         changes.setdefault("feature", None)
         changes.setdefault("feature_mean", float("nan"))
+        # T's rotation once for all the step's arrays, and T.quat * q written out per
+        # component: the same arithmetic as Pose.apply and frames.quat_multiply, bit for bit,
+        # without their per-call overheads (transfer moves hundreds of steps).
+        Rt, pos = T.R.T, np.asarray(T.pos, float)
+        def apply(p):
+            return np.asarray(p, float) @ Rt + pos
+        aw, ax, ay, az = np.asarray(T.quat, float)
         def q_apply(qs):
-            from .frames import quat_multiply
-            return quat_normalize(quat_multiply(T.quat, qs))
+            qs = np.asarray(qs, float)
+            bw, bx, by, bz = qs[..., 0], qs[..., 1], qs[..., 2], qs[..., 3]
+            out = np.empty(np.broadcast_shapes(qs.shape, (4,)))
+            out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+            out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+            out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+            out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+            return quat_normalize(out)
         return replace(
             self,
-            start_feet=T.apply(self.start_feet),
-            start_body_pos=T.apply(self.start_body_pos),
+            start_feet=apply(self.start_feet),
+            start_body_pos=apply(self.start_body_pos),
             start_body_quat=q_apply(self.start_body_quat),
-            body_pos=T.apply(self.body_pos) if self.n else self.body_pos,
+            body_pos=apply(self.body_pos) if self.n else self.body_pos,
             body_quat=q_apply(self.body_quat) if self.n else self.body_quat,
-            end_feet=None if self.end_feet is None else T.apply(self.end_feet),
+            end_feet=None if self.end_feet is None else apply(self.end_feet),
             planned_body=None if self.planned_body is None else _moved_xyz_yaw(T, self.planned_body),
             **changes,
         )

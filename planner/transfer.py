@@ -210,7 +210,7 @@ def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = Candid
     n = grid.size
     # Kernels: the basis vectors and the mean; the projection of a raw window w is
     # C w - (C 1) mean(w) - C mu, exact whatever the basis.
-    kernels = np.vstack([basis.components, np.full(n, 1.0 / n)]).T      # (n, k + 1)
+    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)   # (n, k + 1)
     c_ones = basis.components.sum(axis=1)
     c_mu = basis.components @ basis.mean
     sub = _commensurate(spec.xy_step, grid)
@@ -232,20 +232,27 @@ def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = Candid
         proj = out[:, :-1] - mean[:, None] * c_ones - c_mu
         return CandidateBlock(float(yaw), a, b, x, y, mean.copy(), proj)
 
-    yaws = spec.yaws()
+    yield from _map_ahead(block, spec.yaws(), workers)
+
+
+def _map_ahead(fn, items, workers: int | None = None) -> Iterator:
+    """fn(item) for each item, in order, on `workers` threads (default: the cores, at most 4).
+
+    At most `workers` results are ahead of the consumer, so memory stays a few blocks
+    whatever the yaw count; `items` is pulled on the calling thread, so it may itself be
+    such a map (candidates made on one pool, reduced on another).
+    """
     workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     if workers == 1:
-        for yaw in yaws:
-            yield block(yaw)
+        yield from map(fn, items)
         return
+    items = iter(items)
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        # At most `workers` blocks ahead, so memory stays a few blocks whatever the yaw count.
-        pending = [pool.submit(block, yaw) for yaw in yaws[:workers]]
-        for k in range(len(yaws)):
-            blk = pending.pop(0).result()
-            if k + workers < len(yaws):
-                pending.append(pool.submit(block, yaws[k + workers]))
-            yield blk
+        pending = [pool.submit(fn, it) for _, it in zip(range(workers), items)]
+        while pending:
+            done = pending.pop(0).result()
+            pending.extend(pool.submit(fn, it) for _, it in zip(range(1), items))
+            yield done
 
 
 #: Points per pass of the bilinear sampler and windows per matrix product: small enough
@@ -326,6 +333,74 @@ class _Sampler:
         up *= fy
         np.add(up, lo, out=out)
 
+    def at_inside(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:
+        """`at` without the clamps, for the rotated grids: a third fewer passes.
+
+        Where 0 <= fx < nx - 1 and 0 <= fy < ny - 1 this is `at`'s arithmetic, bit for bit;
+        on the last column or row (fx = nx - 1) it takes the sample itself where `at`
+        interpolates to it from the cell before (equal to a rounding). Points off the map
+        get meaningless values, harmless since no valid window uses them (see
+        `_rotated_grid`); take(mode="clip") keeps every index in bounds.
+        """
+        nx, zf = self.nx, self.zf
+        ix = fx.astype(np.intp)
+        k = fy.astype(np.intp)
+        fx -= ix
+        fy -= k
+        k *= nx
+        k += ix
+        lo = np.take(zf, k, mode="clip")
+        k += 1
+        hi = np.take(zf, k, mode="clip")
+        hi -= lo
+        hi *= fx
+        lo += hi
+        k += nx
+        up = np.take(zf, k, mode="clip")
+        k -= 1
+        np.take(zf, k, mode="clip", out=hi)
+        up -= hi
+        up *= fx
+        up += hi
+        up -= lo
+        up *= fy
+        np.add(up, lo, out=out)
+
+
+def _project(basis: PCABasis, w: np.ndarray) -> np.ndarray:
+    """basis.project(w) in products of at most BLAS_MNK multiply-adds (see there): one product
+    of hundreds of windows goes to OpenBLAS's threads and costs ten times the time on a busy
+    machine. Other kernels round differently: results agree with `project` to ~1e-17."""
+    w = w.reshape(-1, w.shape[-1])
+    if w.shape[-1] != basis.components.shape[1]:
+        return basis.project(w)             # its error message
+    out = np.empty((len(w), basis.k))
+    CT = np.ascontiguousarray(basis.components.T)
+    ch = max(8, BLAS_MNK // CT.size)
+    for k in range(0, len(w), ch):
+        np.matmul(w[k:k + ch] - basis.mean, CT, out=out[k:k + ch])
+    return out
+
+
+#: Multiply-adds per product in `_products` and `_project`: below about 1e6, OpenBLAS
+#: (this build) runs a product in its small-matrix kernel on the calling thread; above,
+#: it spawns its own threads, which on a shared two-core machine cost several times the
+#: CPU of the calling thread alone (4 x measured on the (steps x candidates) products).
+BLAS_MNK = 900_000
+
+
+def _products(A: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """A @ P.T, (len(A), len(P)), as (P rows) @ A.T products of at most BLAS_MNK multiply-adds
+    (see there), both operands C-ordered (the layout OpenBLAS's small kernels take)."""
+    out = np.empty((len(A), len(P)), dtype=np.result_type(A, P))
+    AT = np.ascontiguousarray(A.T)
+    ch = max(8, BLAS_MNK // max(A.size, 1))
+    buf = np.empty((min(ch, len(P)), len(A)), dtype=out.dtype)
+    for k in range(0, len(P), ch):
+        part = P[k:k + ch]
+        np.matmul(part, AT, out=buf[:len(part)])
+        out[:, k:k + len(part)] = buf[:len(part)].T
+    return out
 
 
 def _windows(sampler, x, y, yaw, grid: FeatureGrid):
@@ -373,7 +448,7 @@ def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1):
             # Fractional map indices are affine in (kx, ky): one pass each.
             fx = (xc - sampler.x0 + c * xi) * sampler.idx + (-s * sampler.idx) * er
             fy = (yc - sampler.y0 + s * xi) * sampler.idy + (c * sampler.idy) * er
-            sampler.at(fx, fy, out)
+            sampler.at_inside(fx, fy, out)
         else:
             out[...] = sampler(xc + c * xi - s * er, yc + s * xi + c * er)
     return Z
@@ -447,7 +522,7 @@ def step_features(steps: Sequence[Step], source: HeightMap | None, basis: PCABas
         inside = window_inside(source, x, y, yaw, basis.grid)
         w = raw_window(source, x[inside], y[inside], yaw[inside], basis.grid)
         m = w.mean(axis=1)
-        proj = iter(basis.project(w - m[:, None]))
+        proj = iter(_project(basis, w - m[:, None]))
         means = iter(m)
         for (k, fr), ok in zip(sample, inside):
             out[k] = StepFeature(fr, float(next(means)), next(proj)) if ok else "its window leaves the source terrain"
@@ -478,58 +553,75 @@ def _sq_dist_fast(S, S2, P):
 
 
 def best_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock],
-                 progress: Callable[[int], None] | None = None):
+                 progress: Callable[[int], None] | None = None, workers: int | None = None):
     """Per step, the best candidate over all blocks (ties: nearest the step's own frame).
 
     Returns (best, count): best is (nsteps, 5), rows x, y, yaw, score, mean; count is the
     number of candidates. Distances are |s|^2 + |p|^2 - 2 s.p (one matrix product per
     yaw); its rounding error (~1e-16 of |s|^2) is far below the tie tolerance.
+
+    Each block's own best per step (`_block_best`, most of the work) is found on `workers`
+    threads while the next blocks are made; the blocks are merged in yaw order, so the
+    result does not depend on the number of threads.
     """
     S = np.array([f.proj for f in feats]).reshape(len(feats), -1)
-    S2 = np.einsum("ij,ij->i", S, S)
-    S_2 = -2.0 * S
-    fx = np.array([f.frame.x for f in feats])
-    fy = np.array([f.frame.y for f in feats])
-    fyaw = np.array([f.frame.yaw for f in feats])
+    seen = _Seen(-2.0 * S, np.einsum("ij,ij->i", S, S), np.array([f.frame.x for f in feats]),
+                 np.array([f.frame.y for f in feats]), np.array([f.frame.yaw for f in feats]))
     best = np.full((len(feats), 5), np.nan)
     best[:, 3] = np.inf
     tie = np.full(len(feats), np.inf)
     count = 0
-    for bi, blk in enumerate(blocks):
+    i = np.arange(len(feats))
+    for bi, (blk, row) in enumerate(_map_ahead(lambda b: (b, _block_best(seen, b)), blocks, workers)):
         count += len(blk)
-        if len(blk) == 0 or len(feats) == 0:
-            if progress:
-                progress(bi)
-            continue
-        # |p|^2 - 2 s.p: |s|^2 is the same along a row, so it is added to the minima only
-        # (two passes over the large array fewer).
-        D = S_2 @ blk.proj.T
-        D += np.einsum("ij,ij->i", blk.proj, blk.proj)[None, :]
-        # Candidates tied with each row's minimum; the one nearest the step's frame wins.
-        # Rows with a single minimum (rough ground) need no more than the argmin.
-        j = D.argmin(axis=1)
-        i = np.arange(len(feats))
-        dmin = D[i, j]
-        dk = np.maximum(dmin + S2, 0.0)
-        lim = dmin + TIE_ABS + TIE_REL * dk
-        tied_rows = np.flatnonzero(np.count_nonzero(D <= lim[:, None], axis=1) > 1)
-        c = j.copy()
-        for r in tied_rows:
-            cand = np.flatnonzero(D[r] <= lim[r])
-            t = _tie_metric(fx[r], fy[r], fyaw[r], blk.x[cand], blk.y[cand], blk.yaw)
-            c[r] = cand[int(np.argmin(t))]
-        tk = _tie_metric(fx, fy, fyaw, blk.x[c], blk.y[c], blk.yaw)
-        cur = best[i, 3]
-        tol = TIE_ABS + TIE_REL * np.where(np.isfinite(cur), cur, 0.0)
-        better = dk < cur - tol
-        tied = ~better & (dk <= cur + tol) & (tk < tie[i])
-        up = better | tied
-        i, c = i[up], c[up]
-        best[i] = np.column_stack([blk.x[c], blk.y[c], np.full(len(c), blk.yaw), dk[up], blk.mean[c]])
-        tie[i] = tk[up]
+        if row is not None:
+            c, dk, tk = row
+            cur = best[:, 3]
+            tol = TIE_ABS + TIE_REL * np.where(np.isfinite(cur), cur, 0.0)
+            better = dk < cur - tol
+            tied = ~better & (dk <= cur + tol) & (tk < tie)
+            up = better | tied
+            iu, c = i[up], c[up]
+            best[iu] = np.column_stack([blk.x[c], blk.y[c], np.full(len(c), blk.yaw), dk[up], blk.mean[c]])
+            tie[iu] = tk[up]
         if progress:
             progress(bi)
     return best, count
+
+
+@dataclass(frozen=True)
+class _Seen:
+    """What `_block_best` needs of the steps: -2 S, |s|^2 and the steps' own frames."""
+
+    S_2: np.ndarray
+    S2: np.ndarray
+    fx: np.ndarray
+    fy: np.ndarray
+    fyaw: np.ndarray
+
+
+def _block_best(seen: _Seen, blk: CandidateBlock):
+    """Per step, its best candidate in one block: (index c, score, tie metric), or None if empty."""
+    if len(blk) == 0 or len(seen.S2) == 0:
+        return None
+    # |p|^2 - 2 s.p: |s|^2 is the same along a row, so it is added to the minima only
+    # (two passes over the large array fewer).
+    D = _products(seen.S_2, blk.proj)
+    D += np.einsum("ij,ij->i", blk.proj, blk.proj)[None, :]
+    # Candidates tied with each row's minimum; the one nearest the step's frame wins.
+    # Rows with a single minimum (rough ground) need no more than the argmin.
+    j = D.argmin(axis=1)
+    dmin = D[np.arange(len(j)), j]
+    dk = np.maximum(dmin + seen.S2, 0.0)
+    lim = dmin + TIE_ABS + TIE_REL * dk
+    tied_rows = np.flatnonzero(np.count_nonzero(D <= lim[:, None], axis=1) > 1)
+    c = j.copy()
+    for r in tied_rows:
+        cand = np.flatnonzero(D[r] <= lim[r])
+        t = _tie_metric(seen.fx[r], seen.fy[r], seen.fyaw[r], blk.x[cand], blk.y[cand], blk.yaw)
+        c[r] = cand[int(np.argmin(t))]
+    tk = _tie_metric(seen.fx, seen.fy, seen.fyaw, blk.x[c], blk.y[c], blk.yaw)
+    return c, dk, tk
 
 
 def multi_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock], threshold: float,
@@ -576,28 +668,43 @@ def multi_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock]
 
 
 def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABasis,
-           spec: CandidateSpec, iterations: int = 10) -> list[Match]:
+           spec: CandidateSpec, iterations: int = 10, workers: int | None = None) -> list[Match]:
     """Improve matches below the candidate lattice by a batched compass search in (x, y, yaw).
 
     Starts at half the lattice steps and halves a step size when no move improves the
-    score; moves keep the window on the map and the yaw within the limit. All matches
-    move together, so the cost is one sampling call per iteration.
+    score; moves keep the window on the map and the yaw within the limit. Matches move
+    together, so the cost is one sampling call per iteration; they are split among
+    `workers` threads (default: the cores, at most 4). Each match's search is on its own
+    row, so the split changes no result.
     """
     if not matches:
         return []
-    grid = basis.grid
-    n = len(matches)
     P = np.array([[m.x, m.y, m.yaw] for _, m in matches])
     score = np.array([m.score for _, m in matches])
     S = np.array([feats[i].proj for i, _ in matches])
+    sampler = _Sampler(hm)
+    workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    parts = np.array_split(np.arange(len(P)), min(workers, max(1, len(P) // 16)))
+    out = []
+    for p, sc, means in _map_ahead(lambda ix: _compass(P[ix], score[ix], S[ix], sampler, basis, spec, iterations),
+                                   parts, workers):
+        out += [Match(float(p[i, 0]), float(p[i, 1]), float(p[i, 2]), float(sc[i]), float(means[i]))
+                for i in range(len(p))]
+    return out
+
+
+def _compass(P, score, S, sampler, basis: PCABasis, spec: CandidateSpec, iterations: int):
+    """`refine`'s search for matches at P (n, 3) with scores and PCA coordinates S:
+    (poses, scores, window means) after `iterations` steps."""
+    grid, hm, n = basis.grid, sampler.hm, len(P)
+    P, score = P.copy(), score.copy()
     h = np.tile([spec.xy_step / 2, spec.xy_step / 2, spec.yaw_step / 2], (n, 1))
     moves = np.vstack([np.eye(3), -np.eye(3)])                          # (6, 3)
-    sampler = _Sampler(hm)
     for _ in range(iterations):
         T = P[:, None, :] + moves[None, :, :] * h[:, None, :]            # (n, 6, 3)
         ok = window_inside(hm, T[..., 0], T[..., 1], T[..., 2], grid) & (np.abs(T[..., 2]) <= spec.yaw_limit + 1e-12)
         w = _windows(sampler, T[..., 0], T[..., 1], T[..., 2], grid)    # (n, 6, size)
-        proj = basis.project(w - w.mean(axis=-1, keepdims=True))
+        proj = _project(basis, w - w.mean(axis=-1, keepdims=True)).reshape(n, len(moves), -1)
         d = np.einsum("ijk,ijk->ij", proj - S[:, None, :], proj - S[:, None, :])
         d[~ok] = np.inf
         j = np.argmin(d, axis=1)
@@ -606,10 +713,7 @@ def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABas
         P[improve] = T[np.arange(n), j][improve]
         score[improve] = dj[improve]
         h[~improve] /= 2
-    w = _windows(sampler, P[:, 0], P[:, 1], P[:, 2], grid)
-    means = w.mean(axis=-1)
-    return [Match(float(P[i, 0]), float(P[i, 1]), float(P[i, 2]), float(score[i]), float(means[i]))
-            for i in range(n)]
+    return P, score, _windows(sampler, P[:, 0], P[:, 1], P[:, 2], grid).mean(axis=-1)
 
 
 # ---------------------------------------------------------------- transfer
