@@ -5,6 +5,17 @@ core through the driver's CAN frames and the mocap estimator (tools/harness.py),
 ground and rough courses; distance, speed, falls, and the core's compute time per tick.
 --matrix: falls and speed over 18 rough-course runs per setting (--compare adds settings,
 --latency adds the real stack's delays to the in-process loop).
+--boards N --seed S: an evaluation that cannot be tuned to. N boards generated afresh from
+seeds drawn from S (common/terrain/boards.py: rocks, logs, steps), spread evenly over the
+difficulties of FRESH_LEVELS and the kinds of each, plus every shared real board but D
+(SHARED; skipped without the folder or with --no-real), each laid as a course flat, BOARD,
+flat. Each course is walked with the defaults, the gait as it was before the continuous body
+motion (`preset=crawl`, executor.gait.GAIT_PRESETS, read at run time) and any --compare
+settings. Outcome of a run: C crossed (the body past the end of the middle board, no fall),
+F fell, S stuck (neither). Tables: one row per course, then crossed/fell/stuck, crossed %
+and mean speed per difficulty and in total; --json PATH writes them. A new S gives boards no
+setting has been tuned on; the seed and the command to repeat the run are printed.
+--compare accepts `preset=NAME` (a GAIT_PRESETS entry), alone or with KEY=NUMBER items.
 Part 2 (--stack): the real process stack in real time (config/sim.toml); the executor's own
 timing figures from EXECUTOR_STATUS. Goals from the issue: at least 4 cm/s over rough
 boards (Boston Dynamics' example walker; the best team on the real robot: 11.2 cm/s), p99
@@ -14,7 +25,10 @@ period error under 1 ms, no tick later than 5 ms.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import shlex
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -89,20 +103,30 @@ def _matrix_run(job):
 def parse_setting(text: str, latency=None) -> tuple[dict, object]:
     """'stance_x=0.06,max_stride=0.13' -> (GaitConfig overrides, Latency or None). The keys
     pose_s and command_s set the harness's latency (tools/harness.py Latency); `latency`
-    is the one to start from."""
+    is the one to start from. `preset=NAME` stands for the overrides of
+    executor.gait.GAIT_PRESETS[NAME] (read now: presets change), in its place among the
+    items, so that later KEY=NUMBER items override the preset's values."""
     import dataclasses
-    from executor.gait import GaitConfig
+    from executor.gait import GAIT_PRESETS, GaitConfig
     from tools.harness import Latency
     gait, lat = {}, {}
     for item in filter(None, (t.strip() for t in text.split(","))):
         key, _, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if key == "preset":
+            if value not in GAIT_PRESETS:
+                known = ", ".join(sorted(GAIT_PRESETS)) or "none"
+                raise SystemExit(f"trajlib bench walk: --compare {item!r}: no gait preset {value!r} "
+                                 f"(executor.gait.GAIT_PRESETS); known: {known}")
+            gait.update(GAIT_PRESETS[value])
+            continue
         try:
             number = float(value)
         except ValueError:
             number = None
         if number is None or key not in GaitConfig.__dataclass_fields__ and key not in Latency.__dataclass_fields__:
             raise SystemExit(f"trajlib bench walk: --compare {item!r}: not KEY=NUMBER of GaitConfig "
-                             f"or of the harness latency (pose_s, command_s)")
+                             f"or of the harness latency (pose_s, command_s), nor preset=NAME")
         (gait if key in GaitConfig.__dataclass_fields__ else lat)[key] = number
     if lat:
         try:
@@ -110,6 +134,174 @@ def parse_setting(text: str, latency=None) -> tuple[dict, object]:
         except ValueError as e:
             raise SystemExit(f"trajlib bench walk: --compare {text!r}: {e}")
     return gait, latency
+
+
+# -- fresh boards: an evaluation that cannot be tuned to ---------------------------------
+
+#: Difficulty -> kinds of board and their generator's parameters (common/terrain/boards.py).
+#: The hard ones are like the shipped demonstrations' terrains (rocks3_dense, logs2_stones).
+FRESH_LEVELS: dict[str, list[tuple[str, dict]]] = {
+    "easy": [("rocks", {"n_rocks": 30}), ("logs", {"n_logs": 3, "stones": 0}), ("steps", {"n_steps": 3})],
+    "medium": [("rocks", {"n_rocks": 45}), ("logs", {"stones": 30}), ("steps", {"n_steps": 4})],
+    "hard": [("rocks", {"n_rocks": 80}), ("logs", {"n_logs": 5, "stones": 60}), ("steps", {"n_steps": 5})],
+}
+#: Outcome letters of a run.
+CROSSED, FELL, STUCK = "C", "F", "S"
+REAL_GROUP = "real boards"
+CRAWL_PRESET = "preset=crawl"
+
+
+def fresh_boards(n: int, seed: int) -> list[dict]:
+    """n board descriptions (picklable: the generator's name and parameters, not the map),
+    spread evenly over the difficulties of FRESH_LEVELS and, within each, its kinds; the
+    boards' seeds are drawn from `seed`, so another seed gives boards never seen before.
+    Laid as flat, BOARD, flat, a steps board ends in a drop of all its rises (6-25 cm) onto
+    the flat board after it."""
+    seeds = np.random.SeedSequence(int(seed)).generate_state(max(n, 1), dtype=np.uint32)[:n]
+    levels = list(FRESH_LEVELS)
+    out = []
+    for k in range(n):
+        level = levels[k % len(levels)]
+        kinds = FRESH_LEVELS[level]
+        kind, params = kinds[(k // len(levels)) % len(kinds)]
+        out.append(dict(source="fresh", group=level, kind=kind, seed=int(seeds[k]), params=dict(params),
+                        name=f"flat,{kind}{int(seeds[k])},flat"))
+    return sorted(out, key=lambda c: levels.index(c["group"]))     # stable: by difficulty, then kind
+
+
+def real_boards(terrain_dir=SHARED, exclude=("D",)) -> list[dict]:
+    """Every real board in terrain_dir but `exclude`, as course descriptions flat,real:NAME,flat."""
+    from common.terrain.registry import real_board_names
+    return [dict(source="real", group=REAL_GROUP, kind="real", name=f"flat,real:{name},flat",
+                 terrain_dir=str(terrain_dir)) for name in real_board_names(terrain_dir) if name not in exclude]
+
+
+def course_map(course: dict):
+    """The HeightMap of a course description (fresh_boards / real_boards)."""
+    from common.terrain import load_terrain
+    from common.terrain.boards import flat_board, logs_board, rocks_board, steps_board
+    from common.terrain.compose import compose
+    if course["source"] == "real":
+        return load_terrain(course["name"], course["terrain_dir"])
+    gen = {"rocks": rocks_board, "logs": logs_board, "steps": steps_board}[course["kind"]]
+    hm = compose([flat_board(), gen(course["seed"], **course["params"]), flat_board()])
+    hm.meta["spec"] = course["name"]
+    return hm
+
+
+def classify(r, cross_x: float) -> str:
+    """C: the body got past cross_x (the end of the rough board) or to the end of the terrain
+    without a fall; F: it fell; S: neither."""
+    if r.fell:
+        return FELL
+    if r.reason == "reached the end of the terrain" or float(r.end[0]) > cross_x:
+        return CROSSED
+    return STUCK
+
+
+def _board_run(job):
+    (gait, latency), course, vx, duration = job
+    hm = course_map(course)
+    cross_x = float(hm.meta["parts"][1]["x1"])
+    r, _, _ = harness_row(hm, None, vx, duration, gait=gait, latency=latency)
+    return dict(outcome=classify(r, cross_x), distance=r.distance, speed=r.speed, fell=bool(r.fell),
+                reason=r.reason, end_x=float(r.end[0]), cross_x=cross_x, sim_time=float(r.sim_time),
+                walk_time=float(r.walk_time), steps=int(r.steps))
+
+
+def board_settings(compare: list[str], latency=None) -> list[tuple[str, tuple]]:
+    """The settings of --boards: the defaults, preset=crawl (unless --compare lists it or
+    GAIT_PRESETS has no crawl) and the --compare ones."""
+    from executor.gait import GAIT_PRESETS
+    name = "defaults" + (" with the stack's latency" if latency else "")
+    settings = [(name, ({}, latency))]
+    given = [",".join(t.strip() for t in c.split(",") if t.strip()) for c in compare]
+    if CRAWL_PRESET not in given:
+        if "crawl" in GAIT_PRESETS:
+            settings.append((CRAWL_PRESET, parse_setting(CRAWL_PRESET, latency)))
+        else:
+            print(f"note: executor.gait.GAIT_PRESETS has no 'crawl' (known: {', '.join(sorted(GAIT_PRESETS))}); "
+                  "its column is left out")
+    return settings + [(c, parse_setting(c, latency)) for c in compare]
+
+
+def summarise_boards(courses_: list[dict], settings, results) -> dict:
+    """group -> setting name -> counts, crossed % and mean speed; groups in the order of the
+    difficulties, then the real boards, then 'total'."""
+    groups = [g for g in [*FRESH_LEVELS, REAL_GROUP] if any(c["group"] == g for c in courses_)] + ["total"]
+    out = {}
+    for g in groups:
+        rows = [i for i, c in enumerate(courses_) if g == "total" or c["group"] == g]
+        out[g] = {}
+        for k, (name, _) in enumerate(settings):
+            res = [results[k][i] for i in rows]
+            n = len(res)
+            cnt = {o: sum(r["outcome"] == o for r in res) for o in (CROSSED, FELL, STUCK)}
+            crossed_speed = [r["speed"] for r in res if r["outcome"] == CROSSED]
+            out[g][name] = dict(n=n, crossed=cnt[CROSSED], fell=cnt[FELL], stuck=cnt[STUCK],
+                                crossed_pct=100.0 * cnt[CROSSED] / n if n else 0.0,
+                                mean_speed=float(np.mean([r["speed"] for r in res])) if n else 0.0,
+                                mean_speed_crossed=float(np.mean(crossed_speed)) if crossed_speed else None)
+    return out
+
+
+def board_eval(n_boards: int, seed: int, settings, include_real: bool, duration: float, vx: float = 0.06,
+               json_path=None, command: str = "", workers: int | None = None) -> dict:
+    """Walk n fresh boards (and the real ones) with each setting; print the tables and
+    return {"courses", "settings", "results", "summary"} (results[k][i]: setting k, course i)."""
+    import dataclasses
+    from concurrent.futures import ProcessPoolExecutor
+    courses_ = fresh_boards(n_boards, seed)
+    if include_real:
+        if SHARED.is_dir():
+            courses_ += real_boards(SHARED)
+        else:
+            print(f"note: no real boards ({SHARED} absent): fresh boards only")
+    print(f"\nfresh boards, seed {seed}: {n_boards} generated"
+          + (f" + {sum(c['source'] == 'real' for c in courses_)} real" if include_real else "")
+          + f"; {duration:.0f} s simulated per run, teleop vx {vx:g} m/s")
+    print(f"command: {command}", flush=True)
+    jobs = [(gait, c, vx, duration) for _, gait in settings for c in courses_]
+    with ProcessPoolExecutor(workers or os.cpu_count() or 1) as ex:
+        flat = list(ex.map(_board_run, jobs))
+    n = len(courses_)
+    results = [flat[k * n:(k + 1) * n] for k in range(len(settings))]
+    summary = summarise_boards(courses_, settings, results)
+    print("outcome C crossed (past the end of the middle board, no fall), F fell, S stuck; distance m, speed cm/s")
+    for k, (name, (gait, lat)) in enumerate(settings):
+        how = "" if lat is None else f" (latency: pose {1e3 * lat.pose_s:g} ms, command {1e3 * lat.command_s:g} ms)"
+        print(f"  [{k + 1}] {name}{how}: {gait or 'GaitConfig defaults'}")
+    width = max([26] + [len(c["name"]) + 2 for c in courses_])
+    hdr = f"{'course':<{width}}{'difficulty':<12}" + "".join(f"{f'[{k + 1}]':>4}{'m':>7}{'cm/s':>7}"
+                                                             for k in range(len(settings)))
+    print(hdr)
+    print("-" * len(hdr))
+    for i, c in enumerate(courses_):
+        cells = "".join(f"{results[k][i]['outcome']:>4}{results[k][i]['distance']:>7.2f}"
+                        f"{100 * results[k][i]['speed']:>7.1f}" for k in range(len(settings)))
+        print(f"{c['name']:<{width}}{c['group']:<12}{cells}")
+    print("-" * len(hdr))
+    print("\nsummary: crossed/fell/stuck, crossed %, mean speed cm/s over all runs (and over the crossed ones)")
+    hdr = f"{'group':<14}{'runs':>5}" + "".join(f"{f'[{k + 1}] C/F/S':>14}{'C %':>6}{'cm/s':>6}{'(C)':>6}"
+                                              for k in range(len(settings)))
+    print(hdr)
+    print("-" * len(hdr))
+    for g, per in summary.items():
+        cells = ""
+        for name, _ in settings:
+            s = per[name]
+            vc = "-" if s["mean_speed_crossed"] is None else f"{100 * s['mean_speed_crossed']:.1f}"
+            cfs = f"{s['crossed']}/{s['fell']}/{s['stuck']}"
+            cells += f"{cfs:>14}{s['crossed_pct']:>6.0f}{100 * s['mean_speed']:>6.1f}{vc:>6}"
+        print(f"{g:<14}{per[settings[0][0]]['n']:>5}{cells}", flush=True)
+    out = dict(seed=int(seed), command=command, duration=duration, vx=vx, courses=courses_,
+               settings=[dict(name=name, gait=gait, latency=None if lat is None else dataclasses.asdict(lat))
+                         for name, (gait, lat) in settings],
+               results=results, summary=summary)
+    if json_path:
+        Path(json_path).write_text(json.dumps(out, indent=1, default=str) + "\n")
+        print(f"wrote {json_path}")
+    return out
 
 
 def matrix(settings: list[tuple[str, tuple]], include_real: bool, duration: float):
@@ -142,21 +334,33 @@ def matrix(settings: list[tuple[str, tuple]], include_real: bool, duration: floa
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="trajlib bench walk", description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per course")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated seconds per course (default 60; with --boards 90)")
     ap.add_argument("--vx", type=float, default=0.06, help="commanded speed, m/s")
     ap.add_argument("--no-real", action="store_true", help="skip the real LittleDog boards")
     ap.add_argument("--stack", action="store_true", help="also run the real process stack in real time")
     ap.add_argument("--stack-seconds", type=float, default=30.0)
     ap.add_argument("--matrix", action="store_true",
                     help="robustness matrix: courses x start offsets x speeds, falls counted")
+    ap.add_argument("--boards", type=int, metavar="N",
+                    help="walk N freshly generated boards of graded difficulty (and the real boards but D): "
+                         "crossed/fell/stuck per difficulty, the defaults beside preset=crawl")
+    ap.add_argument("--seed", type=int, help="with --boards: seed of the fresh boards (default: drawn at random)")
+    ap.add_argument("--json", metavar="PATH", help="with --boards: write the runs and the summary as JSON")
     ap.add_argument("--compare", metavar="KEY=V,...", action="append", default=[],
-                    help="with --matrix: also these GaitConfig (or latency) overrides, side by side (repeatable)")
+                    help="with --matrix or --boards: also these GaitConfig (or latency) overrides, side by side "
+                         "(repeatable); preset=NAME stands for executor.gait.GAIT_PRESETS[NAME]")
     ap.add_argument("--latency", action="store_true",
-                    help="with --matrix: the in-process loop with the real stack's delays "
+                    help="with --matrix or --boards: the in-process loop with the real stack's delays "
                          "(tools.harness.STACK_LATENCY)")
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
-    if (args.latency or args.compare) and not args.matrix:
-        ap.error("--latency and --compare go with --matrix")
+    if (args.latency or args.compare) and not (args.matrix or args.boards is not None):
+        ap.error("--latency and --compare go with --matrix or --boards")
+    if (args.seed is not None or args.json) and args.boards is None:
+        ap.error("--seed and --json go with --boards")
+    if args.boards is not None and args.boards < 0:
+        ap.error("--boards: expected N >= 0")
     from tools.harness import STACK_LATENCY
     base = STACK_LATENCY if args.latency else None
     settings = [("defaults" + (" with the stack's latency" if base else ""), ({}, base))] + \
@@ -164,18 +368,29 @@ def main(argv=None) -> int:
     import logging
     logging.getLogger("sim_bridge").setLevel(logging.WARNING)
     print(f"load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-    print("\nin-process (simulated time): executor core + simulator core + driver core + mocap estimator")
-    hdr = f"{'course':<26}{'dist m':>8}{'cm/s':>7}{'fell':>6}{'steps':>7}{'tilt':>7}{'tick p50 ms':>13}{'p99':>7}{'max':>7}{'RTF':>6}"
-    print(hdr)
-    print("-" * len(hdr))
-    for spec, tdir in courses(not args.no_real):
-        r, wall, ms = harness_row(spec, tdir, args.vx, args.duration)
-        fell = "yes" if r.fell else "no"
-        print(f"{spec:<26}{r.distance:>8.3f}{100 * r.speed:>7.2f}{fell:>6}{r.steps:>7}{r.max_tilt:>7.3f}"
-              f"{np.percentile(ms, 50):>13.3f}{np.percentile(ms, 99):>7.2f}{ms.max():>7.1f}{r.sim_time / wall:>6.2f}",
-              flush=True)
-        if r.fell:
-            print(f"{'':<26}  fell: {r.reason}")
+    if args.boards is not None:
+        seed = args.seed if args.seed is not None else int.from_bytes(os.urandom(4), "little") % 1_000_000
+        repeat = argv if args.seed is not None else [*argv, "--seed", str(seed)]
+        command = "trajlib bench walk " + shlex.join(repeat)
+        if args.seed is None:
+            print(f"seed drawn at random: {seed}")
+        board_eval(args.boards, seed, board_settings(args.compare, base), not args.no_real,
+                   90.0 if args.duration is None else args.duration, args.vx, args.json, command)
+    else:
+        duration = 60.0 if args.duration is None else args.duration
+        print("\nin-process (simulated time): executor core + simulator core + driver core + mocap estimator")
+        hdr = (f"{'course':<26}{'dist m':>8}{'cm/s':>7}{'fell':>6}{'steps':>7}{'tilt':>7}{'tick p50 ms':>13}"
+               f"{'p99':>7}{'max':>7}{'RTF':>6}")
+        print(hdr)
+        print("-" * len(hdr))
+        for spec, tdir in courses(not args.no_real):
+            r, wall, ms = harness_row(spec, tdir, args.vx, duration)
+            fell = "yes" if r.fell else "no"
+            print(f"{spec:<26}{r.distance:>8.3f}{100 * r.speed:>7.2f}{fell:>6}{r.steps:>7}{r.max_tilt:>7.3f}"
+                  f"{np.percentile(ms, 50):>13.3f}{np.percentile(ms, 99):>7.2f}{ms.max():>7.1f}"
+                  f"{r.sim_time / wall:>6.2f}", flush=True)
+            if r.fell:
+                print(f"{'':<26}  fell: {r.reason}")
     if args.matrix:
         matrix(settings, not args.no_real, 90.0)
     if args.stack:
