@@ -462,19 +462,150 @@ def _lattice_products(hm, sampler, spec, yaw, a, b, sub, grid, kernels):
     a strided sub-array. Windows are copied out WINDOW_CHUNK at a time and multiplied
     while they are in the cache.
     """
+    _, view, rows, cols = _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
+    return _window_products(view, rows, cols, kernels, grid.size)
+
+
+#: float32 screening (`fast_best_matches`): a bound on |D32 - D| for the (steps x candidates)
+#: distances of the float32 pass, relative to the scale (|s| + max |p|)^2 + n (max |z - z0|)^2
+#: of a row (z0: the map's mid height). Measured errors are below 5e-7 of that scale on the
+#: project's and the real boards (tests/test_transfer_screen.py checks 1/20 of the bound);
+#: the bound is 1e-5 of it, and each block also compares D32 with D on every candidate
+#: it recomputes (within a quarter of the bound, or the block is redone in float64).
+SCREEN_REL = 1e-5
+#: A block whose float32 shortlist holds more than this fraction of its candidates (flat
+#: ground, where whole regions tie) is done in float64 like `fast_candidates`.
+SCREEN_MAX_FRACTION = 0.25
+
+
+def fast_best_matches(feats: Sequence[StepFeature], hm: HeightMap, basis: PCABasis,
+                      spec: CandidateSpec = CandidateSpec(), progress: Callable[[int], None] | None = None,
+                      workers: int | None = None, stats: dict | None = None):
+    """`best_matches(feats, fast_candidates(hm, basis, spec))`, the same result, faster.
+
+    Per yaw, the rotated grid is sampled in float64 as in `fast_candidates`; the windows'
+    projections and the (steps x candidates) distances are first computed in float32 (half
+    the memory traffic and twice the products' speed). With e a bound on |D32 - D| per step
+    (SCREEN_REL), every candidate whose float64 distance is within the tie tolerance of the
+    block's minimum has D32 <= min D32 + 2 e + tolerance: those (a few per step on rough
+    ground) are recomputed in float64 from the same float64 grid as `fast_candidates`, and
+    `_block_best`'s own rule is applied to them, so each block's best per step is
+    `_block_best`'s and the merge is `best_matches`'s. Blocks whose shortlist is large
+    (flat ground) or whose recomputed distances disagree with the float32 ones by more
+    than e / 4 are done wholly in float64. `stats`, a dict, gets the counts of screened and
+    fallback blocks and of recomputed candidates.
+    """
+    grid = basis.grid
+    check_map(hm, grid)
+    sub = _commensurate(spec.xy_step, grid)
+    if sub is None or len(feats) == 0:
+        return best_matches(feats, fast_candidates(hm, basis, spec, workers), progress, workers)
+    n = grid.size
+    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
+    c_ones = basis.components.sum(axis=1)
+    c_mu = basis.components @ basis.mean
+    seen = _seen(feats)
+    z0 = 0.5 * (float(np.min(hm.z)) + float(np.max(hm.z)))
+    zr = 0.5 * (float(np.max(hm.z)) - float(np.min(hm.z)))
+    f32 = dict(S_2T=np.ascontiguousarray(seen.S_2.T, dtype=np.float32), kernels=kernels.astype(np.float32),
+               c_ones=c_ones.astype(np.float32), c_mu=c_mu.astype(np.float32))
+    sampler = _Sampler(hm)
+    st = {"blocks": 0, "screened": 0, "fallback": 0, "recomputed": 0, "candidates": 0}
+
+    def one(yaw):
+        a, b, x, y = lattice(hm, spec, yaw, grid)
+        if len(a) == 0:
+            return 0, None, {}
+        Z, view, rows, cols = _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
+        Z32 = np.empty(Z.shape, np.float32)
+        np.subtract(Z, z0, out=Z32, casting="same_kind")
+        row, info = _screened_best(seen, f32, view, _window_view(Z32, sub[0], grid), rows, cols, x, y, float(yaw), kernels, c_ones,
+                                   c_mu, zr, n)
+        return len(a), row, info
+
+    def rows():
+        for n_, row, info in _map_ahead(one, spec.yaws(), workers):
+            for k, v in info.items():
+                st[k] += v
+            yield n_, row
+
+    out = _merge(len(feats), rows(), progress)
+    if stats is not None:
+        stats.update(st)
+    return out
+
+
+def _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid):
+    """The float64 grid of the candidates at `yaw` and its window view: (Z, view, rows, cols),
+    candidate i's raw window being view[rows[i], cols[i]] (ny, nx), a strided sub-array of Z."""
     q, m = sub
     g = grid.spacing / q
     ox, oy = q * (grid.nx - 1) // 2, q * (grid.ny - 1) // 2
     a0, b0 = int(a.min()), int(b.min())
     Z = _rotated_grid(hm, sampler, yaw, g, a0 * m - ox, int(a.max()) * m + ox,
                       b0 * m - oy, int(b.max()) * m + oy)
-    view = sliding_window_view(Z, ((grid.ny - 1) * q + 1, (grid.nx - 1) * q + 1))[:, :, ::q, ::q]
-    rows, cols = (b - b0) * m, (a - a0) * m
-    out = np.empty((len(a), kernels.shape[1]))
-    for k in range(0, len(a), WINDOW_CHUNK):
+    return Z, _window_view(Z, q, grid), (b - b0) * m, (a - a0) * m
+
+
+def _window_view(Z, q, grid):
+    return sliding_window_view(Z, ((grid.ny - 1) * q + 1, (grid.nx - 1) * q + 1))[:, :, ::q, ::q]
+
+
+def _window_products(view, rows, cols, kernels, size):
+    """Raw windows view[rows[i], cols[i]] times `kernels`, WINDOW_CHUNK windows at a time."""
+    out = np.empty((len(rows), kernels.shape[1]), dtype=kernels.dtype)
+    for k in range(0, len(rows), WINDOW_CHUNK):
         sl = slice(k, k + WINDOW_CHUNK)
-        np.matmul(view[rows[sl], cols[sl]].reshape(-1, grid.size), kernels, out=out[sl])
+        np.matmul(view[rows[sl], cols[sl]].reshape(-1, size), kernels, out=out[sl])
     return out
+
+
+def _screened_best(seen, f32, view, view32, rows, cols, x, y, yaw, kernels, c_ones, c_mu, zr, n):
+    """One block of `fast_best_matches`: ((x, y, yaw, dk, mean, tk) per step, counts).
+
+    view32: the windows of the float32 grid Z - z0 (z0 changes no projection: the window
+    mean is removed) with the heights within zr of z0; view: the float64 windows."""
+    out32 = _window_products(view32, rows, cols, f32["kernels"], n)
+    P32 = out32[:, :-1]
+    P32 -= out32[:, -1:] * f32["c_ones"]
+    P32 -= f32["c_mu"]
+    # Distances transposed, (candidates x steps): row-ordered products, no transposed copy.
+    ST = f32["S_2T"]
+    DT = np.empty((len(P32), ST.shape[1]), np.float32)
+    ch = max(8, BLAS_MNK // max(ST.size, 1))
+    for k in range(0, len(P32), ch):
+        np.matmul(P32[k:k + ch], ST, out=DT[k:k + ch])
+    p2 = np.einsum("ij,ij->i", P32, P32)
+    DT += p2[:, None]
+    # The error bound per step, and the shortlist.
+    scale = (np.sqrt(seen.S2) + np.sqrt(float(p2.max()) * (1 + 1e-3))) ** 2 + n * zr * zr
+    e = SCREEN_REL * scale
+    dmin32 = DT.min(axis=0).astype(float)
+    tol = TIE_ABS + TIE_REL * np.maximum(dmin32 + e + seen.S2, 0.0)
+    lim32 = (dmin32 + 2 * e + tol) * (1 + 1e-6) + 1e-30
+    MT = DT <= lim32.astype(np.float32)[None, :]
+    u = np.flatnonzero(MT.any(axis=1))
+    info = {"blocks": 1, "candidates": len(rows)}
+    if len(u) <= SCREEN_MAX_FRACTION * len(rows):
+        out = _window_products(view, rows[u], cols[u], kernels, n)
+        mean = out[:, -1]
+        proj = out[:, :-1] - mean[:, None] * c_ones - c_mu
+        D = _products(seen.S_2, proj)
+        D += np.einsum("ij,ij->i", proj, proj)[None, :]
+        Mu = MT[u].T
+        err = np.abs(DT[u].T.astype(float) - D)
+        if np.all(err[Mu] <= (e[:, None] / 4 * np.ones_like(D))[Mu]):
+            D[~Mu] = np.inf
+            c, dk, tk = _reduce_best(seen, D, x[u], y[u], yaw)
+            info.update(screened=1, recomputed=len(u))
+            return (x[u][c], y[u][c], yaw, dk, mean[c], tk), info
+    # float64, as fast_candidates and _block_best.
+    out = _window_products(view, rows, cols, kernels, n)
+    mean = out[:, -1]
+    proj = out[:, :-1] - mean[:, None] * c_ones - c_mu
+    c, dk, tk = _block_best(seen, CandidateBlock(yaw, rows, cols, x, y, mean, proj))
+    info.update(fallback=1, recomputed=len(rows))
+    return (x[c], y[c], yaw, dk, mean[c], tk), info
 
 
 CANDIDATE_METHODS: dict[str, Callable] = {"reference": reference_candidates, "fast": fast_candidates}
@@ -564,26 +695,42 @@ def best_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock],
     threads while the next blocks are made; the blocks are merged in yaw order, so the
     result does not depend on the number of threads.
     """
+    seen = _seen(feats)
+
+    def one(blk):
+        row = _block_best(seen, blk)
+        if row is None:
+            return len(blk), None
+        c, dk, tk = row
+        return len(blk), (blk.x[c], blk.y[c], blk.yaw, dk, blk.mean[c], tk)
+
+    return _merge(len(feats), _map_ahead(one, blocks, workers), progress)
+
+
+def _seen(feats) -> "_Seen":
     S = np.array([f.proj for f in feats]).reshape(len(feats), -1)
-    seen = _Seen(-2.0 * S, np.einsum("ij,ij->i", S, S), np.array([f.frame.x for f in feats]),
+    return _Seen(-2.0 * S, np.einsum("ij,ij->i", S, S), np.array([f.frame.x for f in feats]),
                  np.array([f.frame.y for f in feats]), np.array([f.frame.yaw for f in feats]))
-    best = np.full((len(feats), 5), np.nan)
+
+
+def _merge(nsteps: int, rows, progress=None):
+    """`best_matches`'s merge of the blocks' own bests, in yaw order: rows are (count, None)
+    or (count, (x, y, yaw, dk, mean, tk)), each field per step but the yaw."""
+    best = np.full((nsteps, 5), np.nan)
     best[:, 3] = np.inf
-    tie = np.full(len(feats), np.inf)
+    tie = np.full(nsteps, np.inf)
     count = 0
-    i = np.arange(len(feats))
-    for bi, (blk, row) in enumerate(_map_ahead(lambda b: (b, _block_best(seen, b)), blocks, workers)):
-        count += len(blk)
+    for bi, (n, row) in enumerate(rows):
+        count += n
         if row is not None:
-            c, dk, tk = row
+            x, y, yaw, dk, mean, tk = row
             cur = best[:, 3]
             tol = TIE_ABS + TIE_REL * np.where(np.isfinite(cur), cur, 0.0)
             better = dk < cur - tol
             tied = ~better & (dk <= cur + tol) & (tk < tie)
             up = better | tied
-            iu, c = i[up], c[up]
-            best[iu] = np.column_stack([blk.x[c], blk.y[c], np.full(len(c), blk.yaw), dk[up], blk.mean[c]])
-            tie[iu] = tk[up]
+            best[up] = np.column_stack([x[up], y[up], np.full(int(up.sum()), yaw), dk[up], mean[up]])
+            tie[up] = tk[up]
         if progress:
             progress(bi)
     return best, count
@@ -608,6 +755,12 @@ def _block_best(seen: _Seen, blk: CandidateBlock):
     # (two passes over the large array fewer).
     D = _products(seen.S_2, blk.proj)
     D += np.einsum("ij,ij->i", blk.proj, blk.proj)[None, :]
+    return _reduce_best(seen, D, blk.x, blk.y, blk.yaw)
+
+
+def _reduce_best(seen: _Seen, D, x, y, yaw):
+    """`_block_best`'s rule on D = |p|^2 - 2 s.p (steps x candidates at x, y, yaw; +inf for
+    candidates left out): (index c, score, tie metric) per step."""
     # Candidates tied with each row's minimum; the one nearest the step's frame wins.
     # Rows with a single minimum (rough ground) need no more than the argmin.
     j = D.argmin(axis=1)
@@ -618,9 +771,9 @@ def _block_best(seen: _Seen, blk: CandidateBlock):
     c = j.copy()
     for r in tied_rows:
         cand = np.flatnonzero(D[r] <= lim[r])
-        t = _tie_metric(seen.fx[r], seen.fy[r], seen.fyaw[r], blk.x[cand], blk.y[cand], blk.yaw)
+        t = _tie_metric(seen.fx[r], seen.fy[r], seen.fyaw[r], x[cand], y[cand], yaw)
         c[r] = cand[int(np.argmin(t))]
-    tk = _tie_metric(seen.fx, seen.fy, seen.fyaw, blk.x[c], blk.y[c], blk.yaw)
+    tk = _tie_metric(seen.fx, seen.fy, seen.fyaw, x[c], y[c], yaw)
     return c, dk, tk
 
 
@@ -803,7 +956,8 @@ def transfer(library: Library, source: HeightMap | None, terrain: HeightMap, bas
     # Lattice candidates first (best, or separated minima below a looser bound, so that
     # refinement can bring them under the threshold); the threshold is applied last.
     lattice_bound = threshold * (LATTICE_SLACK if refine_matches else 1.0)
-    per_step, count = _lattice_matches(feats, blocks, lattice_bound, max_matches, min_separation, bar)
+    per_step, count = _lattice_matches(feats, blocks, lattice_bound, max_matches, min_separation, bar,
+                                       (terrain, basis, spec) if method == "fast" else None)
     t_match = time.perf_counter() - t0
     if refine_matches:
         flat = [(i, m) for i in range(len(feats)) for m in per_step[i]]
@@ -847,15 +1001,19 @@ def _check_inputs(library, source, terrain, method: str, max_matches: int) -> No
 
 
 def _lattice_matches(feats, blocks, lattice_bound: float, max_matches: int, min_separation: float,
-                     progress) -> tuple[list[list[Match]], int]:
-    """Per step (features or reasons), its lattice matches; and the number of candidates."""
+                     progress, screen=None) -> tuple[list[list[Match]], int]:
+    """Per step (features or reasons), its lattice matches; and the number of candidates.
+
+    screen: (terrain, basis, spec) of the fast matcher, whose best matches are then those of
+    `fast_best_matches` (the same, faster) rather than of `blocks`."""
     good = [i for i, f in enumerate(feats) if isinstance(f, StepFeature)]
     gfeats = [feats[i] for i in good]
     per_step: list[list[Match]] = [[] for _ in feats]
     if not gfeats:                     # nothing to match: only count the candidates
         return per_step, sum(len(b) for b in blocks)
     if max_matches == 1:
-        best, count = best_matches(gfeats, blocks, progress)
+        best, count = (fast_best_matches(gfeats, *screen, progress=progress) if screen is not None else
+                       best_matches(gfeats, blocks, progress))
         for gi, i in enumerate(good):
             if np.isfinite(best[gi, 3]):
                 per_step[i] = [Match(*best[gi])]
@@ -903,6 +1061,6 @@ def _place_steps(library: Library, feats, per_step, best_pose: dict, name: str, 
 __all__ = [
     "CandidateSpec", "CandidateBlock", "Match", "StepFeature", "TransferResult", "DEFAULT_THRESHOLD",
     "lattice", "count_candidates", "reference_candidates", "fast_candidates", "step_features",
-    "best_matches", "multi_matches", "refine", "transfer_pose", "transfer_library", "transfer",
+    "best_matches", "fast_best_matches", "multi_matches", "refine", "transfer_pose", "transfer_library", "transfer",
     "Progress",
 ]

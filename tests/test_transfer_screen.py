@@ -1,0 +1,84 @@
+"""The fast matcher's float32 screening (fast_best_matches) changes no result (issue 13, point 7)."""
+
+import numpy as np
+import pytest
+
+from common.terrain import load_terrain
+from planner import synthetic
+from planner import transfer as T
+from planner.features import PCABasis
+
+
+@pytest.fixture(scope="module")
+def feats():
+    src = load_terrain("rocks1,logs1")
+    lib = synthetic.standing_library(src, synthetic.random_poses(src, 24, seed=11))
+    return [f for f in T.step_features(lib.steps, src, PCABasis.load()) if not isinstance(f, str)]
+
+
+def _terrain(course, maybe_shared_terrain):
+    if course.startswith("real:") and maybe_shared_terrain is None:
+        pytest.skip("no shared LittleDog terrain")
+    return load_terrain(course, str(maybe_shared_terrain) if maybe_shared_terrain else None)
+
+
+@pytest.mark.parametrize("course", ["flat", "rocks1,flat", "logs1", "rocks2", "real:A", "real:B"])
+def test_screened_matches_are_the_fast_and_reference_ones(course, feats, maybe_shared_terrain):
+    """best_matches over fast_candidates (winners, scores), the reference's winners; flat
+    ground (ties) goes to the float64 fallback, rough ground is screened."""
+    hm = _terrain(course, maybe_shared_terrain)
+    basis = PCABasis.load()
+    spec = T.CandidateSpec(xy_step=0.02, yaw_step=np.radians(15))
+    st = {}
+    new = T.fast_best_matches(feats, hm, basis, spec, stats=st, workers=2)
+    fast = T.best_matches(feats, T.fast_candidates(hm, basis, spec))
+    ref = T.best_matches(feats, T.reference_candidates(hm, basis, spec))
+    assert new[1] == fast[1] == ref[1] > 0
+    # Same winners and scores; a window mean recomputed in a smaller product may round
+    # differently (seen: 2e-18 m).
+    assert np.array_equal(new[0][:, :4], fast[0][:, :4])
+    assert np.allclose(new[0][:, 4], fast[0][:, 4], rtol=0, atol=1e-15)
+    assert np.array_equal(new[0][:, :3], ref[0][:, :3])
+    assert np.allclose(new[0][:, 3:], ref[0][:, 3:], rtol=1e-9, atol=1e-12)
+    assert st["blocks"] == st["screened"] + st["fallback"] == len(spec.yaws())
+    if course == "flat":
+        assert st["fallback"] == st["blocks"]
+    elif course != "rocks1,flat":
+        assert st["screened"] == st["blocks"] and st["recomputed"] < 0.2 * st["candidates"]
+
+
+@pytest.mark.parametrize("course", ["flat", "logs1", "rocks1,flat", "real:C", "real:D"])
+def test_float32_distances_are_well_inside_the_bound(course, feats, maybe_shared_terrain):
+    """|D32 - D| over every candidate of several yaws stays below 1/20 of the screening bound."""
+    hm = _terrain(course, maybe_shared_terrain)
+    basis = PCABasis.load()
+    grid, spec = basis.grid, T.CandidateSpec()
+    n, sub, sampler, seen = grid.size, T._commensurate(spec.xy_step, grid), T._Sampler(hm), T._seen(feats)
+    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
+    c_ones, c_mu = basis.components.sum(axis=1), basis.components @ basis.mean
+    z0, zr = 0.5 * (hm.z.min() + hm.z.max()), 0.5 * (hm.z.max() - hm.z.min())
+    for yaw in spec.yaws()[::4]:
+        a, b, x, y = T.lattice(hm, spec, yaw, grid)
+        Z, view, rows, cols = T._lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
+        Z32 = (Z - z0).astype(np.float32)
+        o32 = T._window_products(T._window_view(Z32, sub[0], grid), rows, cols, kernels.astype(np.float32), n)
+        P32 = o32[:, :-1] - o32[:, -1:] * c_ones.astype(np.float32) - c_mu.astype(np.float32)
+        p2 = np.einsum("ij,ij->i", P32, P32)
+        D32 = P32 @ seen.S_2.T.astype(np.float32) + p2[:, None]
+        o = T._window_products(view, rows, cols, kernels, n)
+        P = o[:, :-1] - o[:, -1:] * c_ones - c_mu
+        D = P @ seen.S_2.T + np.einsum("ij,ij->i", P, P)[:, None]
+        scale = (np.sqrt(seen.S2) + np.sqrt(p2.max() * (1 + 1e-3))) ** 2 + n * zr * zr
+        assert np.all(np.abs(D32 - D) <= T.SCREEN_REL * scale / 20)
+
+
+def test_transfer_uses_the_screen_and_gives_the_reference_library(maybe_shared_terrain):
+    hm = load_terrain("rocks1,logs1")
+    target = load_terrain("logs1,rocks1")
+    lib = synthetic.standing_library(hm, synthetic.random_poses(hm, 10, seed=3))
+    spec = T.CandidateSpec(xy_step=0.02, yaw_step=np.radians(15))
+    fast = T.transfer(lib, hm, target, spec=spec)
+    ref = T.transfer(lib, hm, target, spec=spec, method="reference")
+    assert [[(m.x, m.y, m.yaw) for m in p] for p in fast.matches] == \
+        [[(m.x, m.y, m.yaw) for m in p] for p in ref.matches]
+    assert sum(1 for p in fast.matches if p) >= 5
