@@ -9,7 +9,7 @@ ground and rough courses; distance, speed, falls, and the core's compute time pe
 seeds drawn from S (common/terrain/boards.py: rocks, logs, steps), spread evenly over the
 difficulties of FRESH_LEVELS and the kinds of each, plus every shared real board but D
 (SHARED; skipped without the folder or with --no-real), each laid as a course flat, BOARD,
-flat. Each course is walked with the defaults, the gait as it was before the continuous body
+flat (a steps board as flat, steps up, the same steps down, flat). Each course is walked with the defaults, the gait as it was before the continuous body
 motion (`preset=crawl`, executor.gait.GAIT_PRESETS, read at run time) and any --compare
 settings. Outcome of a run: C crossed (the body past the end of the middle board, no fall),
 F fell, S stuck (neither). Tables: one row per course, then crossed/fell/stuck, crossed %
@@ -155,8 +155,8 @@ def fresh_boards(n: int, seed: int) -> list[dict]:
     """n board descriptions (picklable: the generator's name and parameters, not the map),
     spread evenly over the difficulties of FRESH_LEVELS and, within each, its kinds; the
     boards' seeds are drawn from `seed`, so another seed gives boards never seen before.
-    Laid as flat, BOARD, flat, a steps board ends in a drop of all its rises (6-25 cm) onto
-    the flat board after it."""
+    Laid as flat, BOARD, flat; a steps board is followed by itself turned round (the same
+    steps down again), so that the course does not end in a drop of all its rises."""
     seeds = np.random.SeedSequence(int(seed)).generate_state(max(n, 1), dtype=np.uint32)[:n]
     levels = list(FRESH_LEVELS)
     out = []
@@ -184,7 +184,9 @@ def course_map(course: dict):
     if course["source"] == "real":
         return load_terrain(course["name"], course["terrain_dir"])
     gen = {"rocks": rocks_board, "logs": logs_board, "steps": steps_board}[course["kind"]]
-    hm = compose([flat_board(), gen(course["seed"], **course["params"]), flat_board()])
+    board = gen(course["seed"], **course["params"])
+    boards = [board, board.rotated90(2)] if course["kind"] == "steps" else [board]
+    hm = compose([flat_board(), *boards, flat_board()])
     hm.meta["spec"] = course["name"]
     return hm
 
@@ -202,7 +204,7 @@ def classify(r, cross_x: float) -> str:
 def _board_run(job):
     (gait, latency), course, vx, duration = job
     hm = course_map(course)
-    cross_x = float(hm.meta["parts"][1]["x1"])
+    cross_x = float(hm.meta["parts"][-2]["x1"])          # the end of the last rough board
     r, _, _ = harness_row(hm, None, vx, duration, gait=gait, latency=latency)
     return dict(outcome=classify(r, cross_x), distance=r.distance, speed=r.speed, fell=bool(r.fell),
                 reason=r.reason, end_x=float(r.end[0]), cross_x=cross_x, sim_time=float(r.sim_time),
@@ -304,11 +306,12 @@ def board_eval(n_boards: int, seed: int, settings, include_real: bool, duration:
     return out
 
 
-def matrix(settings: list[tuple[str, tuple]], include_real: bool, duration: float):
+def matrix(settings: list[tuple[str, tuple]], include_real: bool, duration: float, vx_scale: float = 1.0):
     """settings: (name, (GaitConfig overrides, Latency or None)) each."""
     from concurrent.futures import ProcessPoolExecutor
     runs = (MATRIX_REAL if include_real and SHARED.is_dir() else []) + MATRIX_OWN
     tdir = str(SHARED) if SHARED.is_dir() else None
+    runs = [(spec, y0, vx * vx_scale) for spec, y0, vx in runs]     # commanded speeds scaled
     jobs = [(gait, run, tdir, duration) for _, gait in settings for run in runs]
     with ProcessPoolExecutor(os.cpu_count() or 1) as ex:
         results = list(ex.map(_matrix_run, jobs))
@@ -350,6 +353,8 @@ def main(argv=None) -> int:
     ap.add_argument("--compare", metavar="KEY=V,...", action="append", default=[],
                     help="with --matrix or --boards: also these GaitConfig (or latency) overrides, side by side "
                          "(repeatable); preset=NAME stands for executor.gait.GAIT_PRESETS[NAME]")
+    ap.add_argument("--matrix-vx-scale", type=float, default=1.0, metavar="K",
+                    help="with --matrix: every run's commanded speed times K (the runs command 0.05-0.08 m/s)")
     ap.add_argument("--latency", action="store_true",
                     help="with --matrix or --boards: the in-process loop with the real stack's delays "
                          "(tools.harness.STACK_LATENCY)")
@@ -392,7 +397,7 @@ def main(argv=None) -> int:
             if r.fell:
                 print(f"{'':<26}  fell: {r.reason}")
     if args.matrix:
-        matrix(settings, not args.no_real, 90.0)
+        matrix(settings, not args.no_real, 90.0, args.matrix_vx_scale)
     if args.stack:
         print(f"\nprocess stack (config/sim.toml), real time, {args.stack_seconds:.0f} s walking")
         hdr = (f"{'course':<26}{'dist m':>8}{'cm/s':>7}{'fell':>6}{'ticks':>7}{'late':>6}"

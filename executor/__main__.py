@@ -31,6 +31,7 @@ from lcmtypes import (body_pose_t, estop_t, executor_command_t, executor_status_
                       joint_state_t, library_t, teleop_t)
 
 from .core import MODE_NAMES, ExecutorConfig, ExecutorCore, TickInput, warm_up
+from .gait import GAIT_PRESETS, GaitConfig
 from .inputs import Inputs
 from .safety import JointCommand
 
@@ -84,6 +85,9 @@ def parse_args(argv):
                          "requires it, and clear an e-stop only on a signed ESTOP release "
                          "(docs/protocols.md; default: unsigned)")
     add_rt_priority_option(ap, "delay a tick")
+    ap.add_argument("--gait", choices=sorted(GAIT_PRESETS), default="crawl",
+                    help="walking controller (executor.gait.GAIT_PRESETS; docs/executor.md): crawl stops the "
+                         "body for each leg, flow moves it through the swings (default %(default)s)")
     ap.add_argument("--duration", type=positive_float, default=None, help="exit after this many seconds")
     return ap.parse_args(argv)
 
@@ -94,7 +98,8 @@ def configs(args) -> tuple[ShellConfig, ExecutorConfig]:
                         terrain_dir=args.terrain_dir)
     base = ExecutorConfig()
     safety = dataclasses.replace(base.safety, stale_after=args.stale_ms / 1e3, damp_after=args.damp_ms / 1e3)
-    return shell, dataclasses.replace(base, autostand=not args.no_autostand, safety=safety)
+    gait = GaitConfig(**GAIT_PRESETS[getattr(args, "gait", "crawl")])
+    return shell, dataclasses.replace(base, autostand=not args.no_autostand, safety=safety, gait=gait)
 
 
 class Shell:
@@ -105,6 +110,9 @@ class Shell:
         terrain = load_terrain(self.shell_cfg.terrain, self.shell_cfg.terrain_dir)
         warm_up(config, terrain)
         self.core = ExecutorCore(config, terrain=terrain)
+        self.core.plan_in_background()
+        self.planned = threading.Event()   # set after each tick: the planning thread looks ahead
+        self.plan_errors = 0
         self.clock = clock                 # arrival times of messages, on the ticks' clock
         verifier = Verifier(load_key(args.key_file), "ESTOP") if args.key_file else None
         self.inputs = Inputs(release_verifier=verifier)
@@ -179,11 +187,29 @@ class Shell:
         m.plan_id = self.core.plan_id
         self.bus.publish("EXECUTOR_STATUS", m)
 
+    def _planning(self):
+        """The planning thread: after each tick, the gait's next steps (executor/flow.py). The
+        tick only samples what is planned, so its compute stays well inside the period; a
+        short switch interval gives the GIL back to the tick within 0.5 ms."""
+        while not self.stop.is_set():
+            if not self.planned.wait(0.1):
+                continue
+            self.planned.clear()
+            try:
+                self.core.plan_ahead()
+            except Exception as e:      # the gait holds on four feet without new steps
+                self.plan_errors += 1
+                if self.plan_errors == 1 or self.plan_errors % 100 == 0:
+                    log.error("planning ahead failed (%d so far): %s: %s", self.plan_errors, type(e).__name__, e)
+
     def run(self) -> int:
         # Everything built so far lives as long as the process: keep the collector off it,
         # so that its passes stay short enough for a 10 ms tick.
         gc.collect()
         gc.freeze()
+        sys.setswitchinterval(0.0005)
+        planner = threading.Thread(target=self._planning, name="plan-ahead", daemon=True)
+        planner.start()
         self.bus.start()
         every = max(1, int(round(self.shell_cfg.rate / self.shell_cfg.status_rate)))
         t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
@@ -194,6 +220,7 @@ class Shell:
                 break
             inp, out = self.step(t)
             self._publish_command(out.command, out, inp)
+            self.planned.set()
             if out.mode != last_mode:
                 log.info("mode %s: %s", MODE_NAMES[out.mode], out.reason)
                 last_mode = out.mode

@@ -24,7 +24,8 @@ from common.kinematics import feet_world
 from common.model import load_model, standing_pose
 from lcmtypes import executor_status_t, joint_command_t
 
-from .gait import CrawlGait, GaitConfig
+from .flow import make_gait
+from .gait import GaitConfig
 from .playback import IntegralController, PlaybackConfig, Transition, pose_error, sample_at
 from .policy import Choice, NearestStepPolicy
 from .statics import gravity_torques
@@ -468,7 +469,7 @@ class ExecutorCore:
         self.states = {cls.mode: cls(self) for cls in STATES}
         self.mode = M.MODE_LIMP
         self.reason = "waiting for state"
-        self.gait = CrawlGait(config.gait, terrain, self.model)
+        self.gait = make_gait(config.gait, terrain, self.model)
         self.velocity = np.zeros(3)      # this tick's teleop velocity, clipped
         self.spline = None               # stand: the rise
         self.spline_t0 = 0.0
@@ -518,6 +519,16 @@ class ExecutorCore:
         feet = feet_world(inp.q, inp.body, self.model)
         self.gait.start(feet, inp.body, self.gait_clock)
         self._integral[:] = 0.0
+
+    def plan_ahead(self) -> int:
+        """Plan the gait's next steps ahead of the ticks that walk them (footholds, body places,
+        timing); the process calls it from a worker thread, the harness between ticks, after
+        `plan_in_background()`. Returns how many steps it planned."""
+        return self.gait.plan_ahead()
+
+    def plan_in_background(self, on: bool = True) -> None:
+        """Somebody calls plan_ahead between ticks: the ticks no longer plan themselves."""
+        self.gait.background = on
 
     @property
     def plan_id(self) -> int:

@@ -41,6 +41,10 @@ _TRI_WEIGHTS = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 3) for b i
                          if a + b <= 1 + 1e-9] + [(0.5, 0.25, 0.25), (0.25, 0.5, 0.25), (0.25, 0.25, 0.5)])
 
 
+# The body's underside, body frame (x, y): where the ground must stay below it.
+_BELLY = np.array([(x, y) for x in np.linspace(-0.12, 0.12, 7) for y in (-0.04, 0.0, 0.04)])
+
+
 @dataclass(frozen=True)
 class GaitConfig:
     shift_time: float = 0.33          # shortest body shift
@@ -59,6 +63,7 @@ class GaitConfig:
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
+    max_pitch_reach: float = 0.15     # ... and up to this where the feet are out of reach otherwise
     ref_slack: float = 0.065          # reference stance at most this far ahead of the real one, m
     place_weight: float = 0.3        # body placement: cost of 5 cm from the nominal place, against
                                       # the knee load (fraction of the peak torque)
@@ -76,6 +81,32 @@ class GaitConfig:
     stance_x: float = 0.08
     stance_y: float = 0.085
     foothold: FootholdWeights = field(default_factory=FootholdWeights)
+    belly_clearance: float = 0.0      # body origin at least this far over the ground under the body, m (0: off)
+    # The walking controller by name (executor/flow.py GAITS): "crawl" stops the body for each
+    # leg; "flow", the flowing crawl, moves it through the swings (the settings below).
+    style: str = "crawl"
+    step_min: float = 0.30            # shortest step (four-foot phase and swing) on flat ground, s
+    step_max: float = 0.80            # longest step, s (slow commands take shorter strides)
+    rough_slowdown: float = 6.0       # s of step time per m of height spread under the step
+    rough_full: float = 0.03          # height spread at which the flowing crawl is at its most careful, m
+    lift_slack: float = 0.005         # ... and lifts a leg with the COM this much short of the margin, m
+    rough_stride: float = 0.03        # the longest stride halves where the height spread is this, m
+    swing_frac: float = 0.6           # swing's share of the step time ...
+    swing_min: float = 0.20           # ... within swing_min .. swing_time
+    ds_min: float = 0.08              # shortest four-foot phase, s
+    swing_travel: float = 0.06        # the ZMP reference moves on at most this far during a swing, m
+    ref_speed: float = 0.3            # the ZMP reference moves at most this fast between triangles, m/s
+    first_shift: float = 0.35         # four-foot phase of the first step from standing, s
+    preview_horizon: float = 0.6      # ZMP preview, s (the cart-table time constant is ~0.11 s)
+    preview_r: float = 1e-6           # weight of the COM jerk against the ZMP error
+    lookahead: float = 0.6            # steps planned this far beyond the preview horizon, s
+    slip_tol: float = 0.015           # a stance foot this far from its foothold at lift-off re-plans, m
+    lift_margin: float = 0.02         # a leg lifts once the planned COM is this far inside the triangle ...
+    lift_margin_measured: float = 0.01  # ... and the measured one this far, m
+    lift_wait: float = 0.4            # ... or after waiting this long, s
+    lag_slow: float = 0.015           # the measured body this far behind its target slows the plan ...
+    lag_stop: float = 0.035           # ... and this far stops it, m
+    lag_timeout: float = 0.6          # stopped this long: plan on from the measured body, s
 
     @property
     def step_time(self) -> float:
@@ -86,10 +117,13 @@ class GaitConfig:
         return 4 * self.step_time
 
 
-#: Named gait settings (GaitConfig overrides) for benchmarks that compare gaits side by side:
-#: "crawl" is the crawl as it was before the continuous body motion (issue 16).
+#: Named gait settings (GaitConfig overrides), chosen by `trajlib executor --gait NAME` and
+#: compared side by side by `trajlib bench walk --compare preset=NAME`: "crawl", the default,
+#: stops the body for each leg; "flow" moves it through the swings, keeps its belly clear of
+#: the ground and pitches with a board's edge where the feet are out of reach otherwise.
 GAIT_PRESETS: dict[str, dict] = {
-    "crawl": {},
+    "crawl": {"style": "crawl"},
+    "flow": {"style": "flow", "belly_clearance": 0.075, "max_pitch_reach": 0.35},
 }
 
 
@@ -256,6 +290,17 @@ class CrawlGait:
     def idle(self) -> bool:
         return self._step is None
 
+    @property
+    def planned(self) -> int:
+        """Steps planned and not finished (the one under way included)."""
+        return int(self._step is not None)
+
+    #: The crawl plans each step in the tick that starts it; nothing to do between ticks.
+    background = False
+
+    def plan_ahead(self, now=None, max_steps: int = 8) -> int:
+        return 0
+
     def wants_to_move(self) -> bool:
         return bool(self.queue) or bool(np.any(np.abs(self.velocity) > 1e-4))
 
@@ -267,65 +312,83 @@ class CrawlGait:
         return leg
 
     def _teleop_target(self, leg: int) -> np.ndarray:
+        target, self.ref = self._stride_target(leg, self.footholds, self.ref, self._moving_steps,
+                                               self.cfg.step_time)
+        return target
+
+    def _stride_target(self, leg: int, footholds, ref, moving_steps: int, step_time: float, max_stride=None):
+        """The foothold of `leg` under teleoperation, and the reference stance advanced by one
+        step of `step_time` (pure: the crawl and the flowing crawl both plan with it)."""
         cfg = self.cfg
+        ref = np.array(ref, float)
+        cycle_time = 4.0 * step_time
         # From a standstill the stride grows over the first cycle: the last leg of that cycle
         # would otherwise be left a whole stride behind, out of reach.
-        v = self.velocity * min(1.0, (self._moving_steps + 1) / 4.0)
-        speed = np.hypot(v[0], v[1]) * cfg.cycle_time
-        if speed > cfg.max_stride:
-            v[:2] *= cfg.max_stride / speed
-        v[2] = np.clip(v[2], -cfg.max_turn / cfg.cycle_time, cfg.max_turn / cfg.cycle_time)
+        v = self.velocity * min(1.0, (moving_steps + 1) / 4.0)
+        speed = np.hypot(v[0], v[1]) * cycle_time
+        max_stride = cfg.max_stride if max_stride is None else max_stride
+        if speed > max_stride:
+            v[:2] *= max_stride / speed
+        v[2] = np.clip(v[2], -cfg.max_turn / cycle_time, cfg.max_turn / cycle_time)
         # The reference stance advances with the commanded velocity, one step's worth per
         # step. Footholds are placed from it, not from the last footholds, so that foothold
         # adjustments do not add up to a drift; it is kept within reach of the real stance.
-        frame = stance_frame(self.footholds)
+        frame = stance_frame(footholds)
         centre = np.array([frame.x, frame.y])
-        c, s = np.cos(self.ref[2]), np.sin(self.ref[2])
-        self.ref[:2] += cfg.step_time * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
-        self.ref[2] += cfg.step_time * v[2]
-        off = self.ref[:2] - centre
+        c, s = np.cos(ref[2]), np.sin(ref[2])
+        ref[:2] += step_time * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+        ref[2] += step_time * v[2]
+        off = ref[:2] - centre
         dist = np.hypot(*off)
         if dist > cfg.ref_slack:
-            self.ref[:2] = centre + off * cfg.ref_slack / dist
-        dyaw = wrap_angle(self.ref[2] - frame.yaw)
-        self.ref[2] = frame.yaw + np.clip(dyaw, -0.35, 0.35)
+            ref[:2] = centre + off * cfg.ref_slack / dist
+        dyaw = wrap_angle(ref[2] - frame.yaw)
+        ref[2] = frame.yaw + np.clip(dyaw, -0.35, 0.35)
         # In a steady crawl the leg about to swing sits 3/8 of a stride behind its nominal
         # place and lands 5/8 ahead; the reference is the stance centroid at a step's start,
         # so aim 5/8 of a cycle's travel ahead of it.
-        lead = 5.0 / 8.0 * cfg.cycle_time - cfg.step_time
-        yaw = self.ref[2] + v[2] * lead
-        c, s = np.cos(self.ref[2]), np.sin(self.ref[2])
-        ahead = self.ref[:2] + lead * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+        lead = 5.0 / 8.0 * cycle_time - step_time
+        yaw = ref[2] + v[2] * lead
+        c, s = np.cos(ref[2]), np.sin(ref[2])
+        ahead = ref[:2] + lead * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
         # Nominal foot relative to the (body-centred) feet frame.
         nom = self.nominal[leg, :2] - self.nominal[:, :2].mean(axis=0)
         cy, sy = np.cos(yaw), np.sin(yaw)
         nominal_xy = ahead + np.array([cy * nom[0] - sy * nom[1], sy * nom[0] + cy * nom[1]])
-        knee_rel = self._knee_rel(leg)
-        return select_foothold(self.terrain, nominal_xy, knee_rel, self.model.foot_radius, cfg.foothold)
+        knee_rel = self._knee_rel(leg, footholds)
+        return select_foothold(self.terrain, nominal_xy, knee_rel, self.model.foot_radius, cfg.foothold), ref
 
-    def _knee_rel(self, leg: int) -> np.ndarray:
+    def _knee_rel(self, leg: int, footholds=None) -> np.ndarray:
         """Knee minus foot at the standing pose, world axes (for the shin check)."""
         knee = knee_fk(leg, standing_pose()[3 * leg:3 * leg + 3], self.model)
         rel = knee - self.nominal[leg]
-        yaw = stance_frame(self.footholds).yaw
+        yaw = stance_frame(self.footholds if footholds is None else footholds).yaw
         c, s = np.cos(yaw), np.sin(yaw)
         return np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1], rel[2]])
 
-    def _body_target(self, stance_legs, feet_after, swing_apex=()) -> Pose:
+    def _body_target(self, stance_legs, feet_after, swing_apex=(), footholds=None, body_now=None,
+                     ref_yaw=None) -> Pose:
+        """The body pose for one step: the place over the support triangle of `stance_legs`
+        (footholds before the step: `footholds`, default the crawl's own) that keeps every
+        foot within reach and asks least of the knees; `body_now` (default the crawl's body)
+        is where the body comes from."""
         cfg = self.cfg
+        footholds = self.footholds if footholds is None else footholds
+        body_now = self.body if body_now is None else body_now
         frame = stance_frame(feet_after)
         # Heading from the reference (the commanded one), not from the feet: the front and
         # rear feet are only about 16 cm apart, so a foothold moved 1 cm sideways to a better
         # cell turns the feet's frame by 0.06 rad, and a body that followed it would wander.
         yaw = frame.yaw
-        yaw += float(np.clip(wrap_angle(self.ref[2] - yaw), -cfg.max_body_yaw, cfg.max_body_yaw))
-        tri = ccw(self.footholds[list(stance_legs), :2])
+        ref_yaw = self.ref[2] if ref_yaw is None else ref_yaw
+        yaw += float(np.clip(wrap_angle(ref_yaw - yaw), -cfg.max_body_yaw, cfg.max_body_yaw))
+        tri = ccw(footholds[list(stance_legs), :2])
         region = inset_polygon(tri, cfg.margin)
         c, s = np.cos(yaw), np.sin(yaw)
         com = np.array([c * cfg.com_offset[0] - s * cfg.com_offset[1], s * cfg.com_offset[0] + c * cfg.com_offset[1]])
         # Aim between the stance before and after the step: aiming at the stance after it
         # leaves the swing leg, the rearmost relative to its hip, out of reach.
-        want = 0.5 * (np.array([frame.x, frame.y]) + self.footholds[:, :2].mean(axis=0)) + com
+        want = 0.5 * (np.array([frame.x, frame.y]) + footholds[:, :2].mean(axis=0)) + com
         if region is None:       # margin wider than the triangle allows: its centroid
             region = tri.mean(axis=0, keepdims=True)
             xy = region[0]
@@ -335,6 +398,13 @@ class CrawlGait:
         length = np.hypot(*(feet_after[:2, :2].mean(axis=0) - feet_after[2:, :2].mean(axis=0)))
         pitch = float(np.clip(-np.arctan2(z_front - z_rear, max(length, 1e-3)), -cfg.max_pitch, cfg.max_pitch))
         z = feet_after[:, 2].mean() + self.body_height
+        if cfg.belly_clearance > 0:
+            # Over a rock or a ridge between the feet the body rises (the legs' reach allowing,
+            # which the candidates below check): it must not drag its belly over the ground.
+            c_, s_ = np.cos(yaw), np.sin(yaw)
+            u, v = _BELLY[:, 0], _BELLY[:, 1]
+            under = terrain_height(self.terrain, xy[0] + c_ * u - s_ * v, xy[1] + s_ * u + c_ * v)
+            z = max(z, float(np.max(under)) + cfg.belly_clearance)
         quat = quat_from_rpy(0.0, pitch, yaw)
         # Candidates over the support region; each must keep all four feet (the swing one at
         # lift-off and at touch-down) within reach. The knee (1.02 N m) is the joint that
@@ -344,8 +414,8 @@ class CrawlGait:
             cands = np.vstack([[xy], _TRI_WEIGHTS @ region])
         else:
             cands = region
-        here = self.footholds[:, :2].mean(axis=0)
-        now = self.body.pos[:2] + com
+        here = footholds[:, :2].mean(axis=0)
+        now = body_now.pos[:2] + com
         # Also the places nearest to where the body is: the shortest shifts that are stable.
         cands = np.vstack([cands, [project_to_polygon(p, region) if region.shape[0] >= 3 else region[0]
                                    for p in (here + 0.5 * (xy - here), here, now, now + 0.5 * (xy - now))]])
@@ -354,17 +424,38 @@ class CrawlGait:
         touchdown = feet_after.copy()                 # where the swing foot is aimed, pressing in
         touchdown[~stance, 2] -= cfg.touchdown_depth
         swing_leg = int(np.flatnonzero(~stance)[0]) if (~stance).any() else -1
+        best = self._best_place(cands, com, z, quat, footholds, touchdown, stance, swing_leg, swing_apex, xy, body_now)
+        if best is None and cfg.max_pitch_reach > cfg.max_pitch:
+            # Nothing within reach at this height and pitch (a step up or down of a board's
+            # height between the front and the rear feet): pitch with the ground, up to
+            # max_pitch_reach, and try the body a little lower and higher.
+            terrain_pitch = -np.arctan2(z_front - z_rear, max(length, 1e-3))
+            for pt in (np.clip(terrain_pitch, -cfg.max_pitch_reach, cfg.max_pitch_reach), pitch):
+                for dz in (0.0, -0.015, 0.015, -0.03, 0.03):
+                    q2 = quat_from_rpy(0.0, float(pt), yaw)
+                    best = self._best_place(cands, com, z + dz, q2, footholds, touchdown, stance, swing_leg,
+                                            swing_apex, xy, body_now)
+                    if best is not None:
+                        return best
+        if best is not None:
+            return best
+        return Pose(np.array([xy[0] - com[0], xy[1] - com[1], z]), quat)
+
+    def _best_place(self, cands, com, z, quat, footholds, touchdown, stance, swing_leg, swing_apex, xy, body_now):
+        """The candidate body place (at height z, orientation quat) within reach of every foot
+        that asks least of the knees; None if none is within reach."""
+        cfg = self.cfg
         best, best_cost = None, np.inf
         for p in cands:
             body = Pose(np.array([p[0] - com[0], p[1] - com[1], z]), quat)
-            q = self._ik_or_none(body, self.footholds)
+            q = self._ik_or_none(body, footholds)
             if q is None or self._ik_or_none(body, touchdown) is None:
                 continue
             tau = gravity_torques(q, body, stance, self.model, com_xy=p)
             load = np.max(np.abs(tau) / self.model.effort)
             # Long shifts drag the stance feet and launch the body: they cost too.
             cost = load + cfg.place_weight * np.hypot(*(p - xy)) / 0.05 + \
-                max(0.0, np.hypot(*(p - self.body.pos[:2])) - cfg.max_shift) / 0.01
+                max(0.0, np.hypot(*(p - body_now.pos[:2])) - cfg.max_shift) / 0.01
             # The swing foot at its highest, over the start and over the foothold: out of
             # reach there (the hip roll at its limit, mostly) it cannot follow its path.
             apex_ok = swing_leg < 0 or all(self._reachable(swing_leg, body, a) for a in swing_apex)
@@ -374,9 +465,7 @@ class CrawlGait:
                 best, best_cost = body, cost
             if best is body and load < 0.6 and apex_ok:
                 break          # the nominal place (tried first) asks little enough: keep it
-        if best is not None:
-            return best
-        return Pose(np.array([xy[0] - com[0], xy[1] - com[1], z]), quat)
+        return best
 
     def _reachable(self, leg: int, body: Pose, foot_world) -> bool:
         try:
@@ -392,6 +481,17 @@ class CrawlGait:
         except KinematicsError:
             return None
 
+    def _clearance_height(self, start, target) -> float:
+        """Height of the swing's top: the highest terrain under the straight path (and 1.5 cm
+        either side), plus the clearance."""
+        s = np.linspace(0.0, 1.0, 25)
+        path = start[:2] + s[:, None] * (target[:2] - start[:2])
+        d = target[:2] - start[:2]
+        n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9) * 0.015
+        k = np.array([-1.0, 0.0, 1.0])[:, None]            # one height query: each costs ~0.3 ms
+        top = terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
+        return float(max(top + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance)
+
     def _plan_step(self, t: float):
         m = getattr(self, "_measured", None)
         if m is not None:
@@ -406,14 +506,7 @@ class CrawlGait:
         after = self.footholds.copy()
         after[leg] = target
         start = self.footholds[leg].copy()
-        # Highest terrain under the straight path (and 1.5 cm either side), plus clearance.
-        s = np.linspace(0.0, 1.0, 25)
-        path = start[:2] + s[:, None] * (target[:2] - start[:2])
-        d = target[:2] - start[:2]
-        n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9) * 0.015
-        k = np.array([-1.0, 0.0, 1.0])[:, None]            # one height query: each costs ~0.3 ms
-        top = terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
-        z_clear = max(top + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance
+        z_clear = self._clearance_height(start, target)
         apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
         body_to = self._body_target(stance, after, apex)
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.

@@ -231,4 +231,4 @@ def test_warm_up_runs_the_standing_and_step_planning_paths():
     from executor.core import warm_up
     for autostand in (True, False):                     # --no-autostand warms up too
         core = warm_up(ExecutorConfig(autostand=autostand), load_terrain("flat,rocks1"))
-        assert core.mode == WALK and core.gait._step is not None
+        assert core.mode == WALK and core.gait.planned > 0

@@ -356,8 +356,12 @@ WALK_START = (0.25, 0.305, 0.0)      # the walk's start: x, y, yaw
 def walk():
     """A crawl walk over the shipped board under teleop, recorded in the harness and cut into
     a library of recorded steps by planner/segment.py; its goal is where the walk ended."""
+    from executor.gait import GAIT_PRESETS, GaitConfig
     from tools.harness import Harness
-    h = Harness(TERRAIN, start=WALK_START, record=True)
+    # Recorded with the crawl, which stops the body for each leg: a start offset then shows
+    # in every recorded step, which is what the integral controller is there to correct.
+    h = Harness(TERRAIN, start=WALK_START, record=True,
+                executor=ExecutorConfig(gait=GaitConfig(**GAIT_PRESETS["crawl"])))
     run = h.run([(0.0, 0.0, 0.0, 0.0), (2.0, 0.06, 0.0, 0.0), (14.0, 0.0, 0.0, 0.0)], 16.0)
     assert not run.fell
     lib, report = h.recording(name="walk")

@@ -77,8 +77,12 @@ def test_log_roundtrip_gives_the_same_library(walk, tmp_path):
     samples, _ = walk
     path = write_log(tmp_path / "walk.lcmlog", samples)
     lib, report = segment_log(path, terrain=COURSE)
-    ref, _ = segment(samples)
-    assert len(lib) == len(ref) and not report.dropped and not report.warnings
+    ref, ref_report = segment(samples)
+    # The same steps, and the same swing dropped (if the recording ends during one) for the same reason.
+    assert len(lib) == len(ref) >= 10
+    assert [d["reason"] for d in report.dropped] == [d["reason"] for d in ref_report.dropped]
+    assert report.warnings == ref_report.warnings
+    assert all("recording ends during a swing" in w for w in report.warnings)
     for a, b in zip(lib, ref):
         np.testing.assert_allclose(a.q, b.q)
         np.testing.assert_allclose(a.start_feet, b.start_feet)
@@ -117,7 +121,7 @@ def test_gap_inside_a_step_drops_that_step(walk, tmp_path, channel):
                      skip=lambda c, s: c == channel and mid - 0.04 < s.t < mid + 0.04)   # 80 ms silence
     lib, report = segment_log(path)
     assert len(lib) == len(ref_lib) - 1
-    dropped = report.dropped
+    dropped = [d for d in report.dropped if d["t_touchdown"] is not None]   # not one the recording ends in
     assert len(dropped) == 1 and dropped[0]["t_liftoff"] == pytest.approx(t0)
     assert f"gap in {channel}" in dropped[0]["reason"], dropped
     assert "dropped swing" in report.summary()
@@ -130,7 +134,7 @@ def test_a_short_gap_is_no_gap(walk, tmp_path):
     path = write_log(tmp_path / "short.lcmlog", samples,
                      skip=lambda c, s: c == "BODY_POSE" and mid - 0.015 < s.t < mid + 0.015)    # 30-40 ms
     lib, report = segment_log(path)
-    assert len(lib) == len(ref_lib) and not report.dropped
+    assert len(lib) == len(ref_lib) and len(report.dropped) == len(ref.dropped)
 
 
 def test_truncated_log_keeps_the_steps_before_the_cut_and_warns(walk, tmp_path):

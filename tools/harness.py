@@ -165,6 +165,8 @@ class Harness:
         config = executor or ExecutorConfig()
         warm_up(config, self.terrain)
         self.core = ExecutorCore(config, terrain=self.terrain)
+        self.core.plan_in_background()   # planned between ticks (plan_ahead in tick), as in the process
+        self.last_plan_compute = 0.0
         self.inputs = CopyableInputs()
         self.last_input = None          # the TickInput of the latest tick
         self.record = record
@@ -256,6 +258,10 @@ class Harness:
         out = self.core.tick(inp)
         self.last_compute = time.perf_counter() - c0      # the core's own share of the tick
         self.last_compute_cpu = time.thread_time() - u0   # ... on the CPU: without other load
+        # Between ticks, as the process's planning thread does: the steps ahead.
+        c1 = time.perf_counter()
+        self.core.plan_ahead()
+        self.last_plan_compute = time.perf_counter() - c1
         if self.record:
             self._sample(now, inp, out)
         n = int(round(TICK / self.sim.dt))
