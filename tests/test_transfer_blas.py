@@ -5,12 +5,11 @@ import numpy as np
 import pytest
 
 from common.frames import Pose, quat_multiply, quat_normalize
-from common.library import Library
 from common.terrain import load_terrain
 from planner import synthetic
 from planner.features import PCABasis
 from planner.transfer import (CandidateSpec, _products, _project, best_matches, fast_candidates,
-                              reference_candidates, step_features, transfer_library)
+                              reference_candidates, step_features)
 
 
 def test_chunked_products_are_the_product():

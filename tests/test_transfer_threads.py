@@ -5,7 +5,7 @@ import pytest
 
 from common.terrain import load_terrain
 from planner import synthetic
-from planner.features import GRID, PCABasis
+from planner.features import PCABasis
 from planner.transfer import (CandidateSpec, Match, _Sampler, best_matches, fast_candidates, reference_candidates,
                               refine, step_features)
 

@@ -219,8 +219,7 @@ def watch(spec, terrain_dir=None, vx=0.06, latency=None, seconds=90.0, start_y=N
     from common.footholds import foothold_terms
     from executor.core import ExecutorConfig
     from executor.gait import GaitConfig
-    from lcmtypes import executor_status_t as M
-    from tools.harness import TICK, Harness
+    from tools.harness import TICK, Harness, fall_reason
 
     if harness is None:
         terrain = resolve_terrain(spec, terrain_dir)
@@ -366,10 +365,9 @@ def watch(spec, terrain_dir=None, vx=0.06, latency=None, seconds=90.0, start_y=N
             elif i not in down_at:
                 down_at[i] = s.foot_pos[i, :2].copy()
         prev_feet = feet
-        if out.mode == M.MODE_ESTOP or abs(rpy[0]) > 0.5 or abs(rpy[1]) > 0.5 or hb < 0.06:
-            fell, t_fall = True, h.sim.time
-            reason = (f"roll {rpy[0]:.2f}, pitch {rpy[1]:.2f} rad, body {hb:.3f} m over the terrain "
-                      f"at x = {s.pos[0]:.2f} m (executor: {out.reason})")
+        why = fall_reason(out, rpy[0], rpy[1], hb, s.pos[0])
+        if why:
+            fell, t_fall, reason = True, h.sim.time, why
             break
         if xmax - s.pos[0] < stop_margin:
             reason = "reached the end of the terrain"

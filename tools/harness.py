@@ -139,6 +139,15 @@ class HarnessSnapshot:
     n_samples: int = 0         # samples recorded when it was taken
 
 
+def fall_reason(out, roll: float, pitch: float, height: float, x: float) -> str:
+    """Why a run counts as a fall ("" if it does not): an e-stop, the body rolled or pitched
+    past 0.5 rad, or down to 6 cm over the terrain under it."""
+    if out.mode == executor_status_t.MODE_ESTOP or abs(roll) > 0.5 or abs(pitch) > 0.5 or height < 0.06:
+        return (f"roll {roll:.2f}, pitch {pitch:.2f} rad, body {height:.3f} m over the terrain "
+                f"at x = {x:.2f} m (executor: {out.reason})")
+    return ""
+
+
 class Harness:
     """SimCore + driver core + mocap estimator + executor core, stepped together."""
 
@@ -376,10 +385,9 @@ class Harness:
                 min_h = min(min_h, h)
             body_trace.append((t, *s.pos))
             foot_trace.append(s.foot_pos.copy())
-            if out.mode == executor_status_t.MODE_ESTOP or abs(roll) > 0.5 or abs(pitch) > 0.5 or h < 0.06:
-                fell = True
-                reason = (f"roll {roll:.2f}, pitch {pitch:.2f} rad, body {h:.3f} m over the terrain "
-                          f"at x = {s.pos[0]:.2f} m (executor: {out.reason})")
+            why = fall_reason(out, roll, pitch, h, s.pos[0])
+            if why:
+                fell, reason = True, why
                 break
             if xmax - s.pos[0] < stop_margin:
                 reason = "reached the end of the terrain"
