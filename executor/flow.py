@@ -223,8 +223,10 @@ class FlowGait(CrawlGait):
         body_to = self._body_target(stance, after, apex, footholds=feet, body_now=here, ref_yaw=ref[2])
         zmp = self._com_of(body_to)
         t_sw = float(np.clip(cfg.swing_frac * t_step, cfg.swing_min, cfg.swing_time))
-        # During the swing the reference moves on along the heading at the stride's speed,
-        # within the triangle: the body keeps going while the leg is in the air.
+        # During the swing the reference moves on along the heading, within the triangle, by
+        # four times the body's mean speed over the swing (at most swing_travel, less on rough
+        # ground): the body keeps going while the leg is in the air, and makes up there for
+        # the four-foot phases in which it mostly moves sideways.
         region = inset_polygon(ccw(feet[stance, :2]), cfg.margin)
         zin, zout = zmp.copy(), zmp.copy()
         if region is not None:
