@@ -160,3 +160,15 @@ class Latest:
     def age(self) -> float:
         v = self.get()
         return float("inf") if v is None else self._clock() - v.recv_monotonic
+
+    def wait_for(self, predicate, timeout: float, period: float = 0.05) -> Stamped | None:
+        """The latest message once `predicate(msg)` holds for it, looked at every `period`
+        seconds; None when `timeout` passes first."""
+        end = self._clock() + timeout
+        while True:
+            v = self.get()
+            if v is not None and predicate(v.msg):
+                return v
+            if self._clock() >= end:
+                return None
+            time.sleep(period)

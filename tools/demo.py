@@ -220,14 +220,11 @@ def goal_then_play(walk: Walk, wait_s: float):
     def event(stack, bus):
         from common.bus import Latest, now_utime
         from lcmtypes import executor_command_t, executor_status_t, planner_status_t
-        from tools.goal import goal_message
+        from tools.goal import answers, goal_message
         S = planner_status_t
         planner = Latest(bus, "PLANNER_STATUS", S)
         executor = Latest(bus, "EXECUTOR_STATUS", executor_status_t)
-        end = time.monotonic() + wait_s
-        while planner.get() is None and time.monotonic() < end:
-            time.sleep(0.05)
-        if planner.get() is None:
+        if planner.wait_for(lambda m: True, wait_s) is None:
             walk.failed = f"the planner process never reported (PLANNER_STATUS) within {wait_s:.0f} s"
             walk.note(walk.failed)
             return
@@ -236,33 +233,21 @@ def goal_then_play(walk: Walk, wait_s: float):
         msg = goal_message(*walk.goal, walk.tolerance)
         bus.publish("GOAL", msg)
         walk.note(f"GOAL ({walk.goal[0]:.2f}, {walk.goal[1]:.2f}) within {walk.tolerance:.2f} m sent")
-        end = time.monotonic() + wait_s
-        while time.monotonic() < end:
-            s = planner.get()
-            m = s.msg if s is not None else None
-            if m is not None and m.utime >= msg.utime and abs(m.goal[0] - walk.goal[0]) < 1e-9 \
-                    and abs(m.goal[1] - walk.goal[1]) < 1e-9 and m.state in (S.STATE_DONE, S.STATE_FAILED):
-                if m.state == S.STATE_FAILED:
-                    walk.failed = f"the planner failed: {m.reason}"
-                    walk.note(walk.failed)
-                    return
-                walk.plan = m
-                walk.note(f"planner: plan {m.plan_id}: {m.steps} steps ({m.library_steps} from the library, "
-                          f"{m.planned_steps} planned) in {m.total_s:.1f} s (graph {m.graph_s:.1f} s, search "
-                          f"{m.search_s:.2f} s; the library went onto the course at start-up)")
-                break
-            time.sleep(0.05)
-        else:
+        s = planner.wait_for(lambda m: answers(m, msg), wait_s)
+        if s is None:
             walk.failed = f"no plan for the goal within {wait_s:.0f} s"
             walk.note(walk.failed)
             return
-        end = time.monotonic() + 10.0
-        while time.monotonic() < end:
-            e = executor.get()
-            if e is not None and e.msg.plan_id == walk.plan.plan_id:
-                break
-            time.sleep(0.05)
-        else:
+        m = s.msg
+        if m.state == S.STATE_FAILED:
+            walk.failed = f"the planner failed: {m.reason}"
+            walk.note(walk.failed)
+            return
+        walk.plan = m
+        walk.note(f"planner: plan {m.plan_id}: {m.steps} steps ({m.library_steps} from the library, "
+                  f"{m.planned_steps} planned) in {m.total_s:.1f} s (graph {m.graph_s:.1f} s, search "
+                  f"{m.search_s:.2f} s; the library went onto the course at start-up)")
+        if executor.wait_for(lambda e: e.plan_id == walk.plan.plan_id, 10.0) is None:
             walk.failed = f"the executor never reported holding plan {walk.plan.plan_id}"
             walk.note(walk.failed)
             return

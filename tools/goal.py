@@ -27,6 +27,17 @@ def goal_message(x: float, y: float, tolerance: float = DEFAULT_TOLERANCE, yaw: 
     return m
 
 
+def is_about(status, goal: goal_t) -> bool:
+    """PLANNER_STATUS `status` was sent after `goal` and is about it."""
+    return (status.utime >= goal.utime and abs(status.goal[0] - goal.pos[0]) < 1e-9
+            and abs(status.goal[1] - goal.pos[1]) < 1e-9)
+
+
+def answers(status, goal: goal_t) -> bool:
+    """`status` is the planner's final word (done or failed) on `goal`."""
+    return is_about(status, goal) and status.state in (planner_status_t.STATE_DONE, planner_status_t.STATE_FAILED)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="trajlib goal", description="Send a GOAL (world frame) to the planner "
                                  "process (trajlib planner serve). LCM URL from LCM_DEFAULT_URL.")
@@ -56,10 +67,9 @@ def main(argv=None) -> int:
     try:
         while time.monotonic() < end:
             time.sleep(0.05)
-            fresh = [m for m in seen if m.utime >= msg.utime and abs(m.goal[0] - args.x) < 1e-9
-                     and abs(m.goal[1] - args.y) < 1e-9]
+            fresh = [m for m in seen if is_about(m, msg)]
             last = fresh[-1] if fresh else None
-            if last is not None and last.state in (planner_status_t.STATE_DONE, planner_status_t.STATE_FAILED):
+            if last is not None and answers(last, msg):
                 print(f"planner: {last.state_name}: {last.reason} (plan {last.plan_id}, {last.steps} steps, "
                       f"{last.library_steps} from the library, {last.planned_steps} planned; "
                       f"{time.monotonic() - sent:.1f} s)")
