@@ -40,7 +40,7 @@ import numpy as np
 from common.footholds import terrain_height
 from common.frames import Pose, quat_from_rpy, quat_to_rpy
 
-from .gait import (CRAWL_SEQUENCE, CrawlGait, GaitConfig, GaitOutput, ccw, inset_polygon, project_to_polygon,
+from .gait import (ABORT_DOWN, CRAWL_SEQUENCE, CrawlGait, GaitConfig, GaitOutput, ccw, inset_polygon, project_to_polygon,
                    stability_margin, wrap_angle)
 from .spline import min_jerk
 
@@ -443,19 +443,14 @@ class FlowGait(CrawlGait):
     def _swing_foot(self, st, tau: float):
         cfg = self.cfg
         if "t_abort" in st:
-            a = float(min_jerk((tau - st["t_abort"]) / 0.1))
-            down = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
-            return st["abort_from"] + a * (down - st["abort_from"]), a >= 1.0
+            return self._lowering(st, tau)
         s = min(tau / st["t_sw"], 1.0)
         p = self._swing_point(st, s)
         if s < 1.0 and self._tipping(st):
-            # The centre of mass is leaving the support triangle: put the foot down straight
-            # below, finish the step from four feet, and plan what follows from there.
-            z = float(terrain_height(self.terrain, p[0], p[1])) + self.model.foot_radius
-            st.update(target=np.array([p[0], p[1], max(z, st["start"][2] - 0.05)]), t_abort=tau, abort_from=p)
-            st["t_end"] = st["t0"] + st["t_ds"] + tau + 0.1 + cfg.settle_time
-            st["t_sw"] = tau + 0.1 + cfg.settle_time
-            self.aborts += 1
+            # Down straight below, the step finished from four feet, what follows planned again.
+            self._abort_swing(st, p, tau)
+            st["t_end"] = st["t0"] + st["t_ds"] + tau + ABORT_DOWN + cfg.settle_time
+            st["t_sw"] = tau + ABORT_DOWN + cfg.settle_time
             self._drop_after(0)
             return p, False
         return p, s >= 1.0

@@ -35,7 +35,8 @@ from common.footholds import FootholdWeights, select_foothold, terrain_height
 from .spline import min_jerk
 from .statics import gravity_torques
 
-CRAWL_SEQUENCE = (3, 1, 2, 0)        # back_right, front_right, back_left, front_left
+CRAWL_SEQUENCE = (3, 1, 2, 0)
+ABORT_DOWN = 0.1                     # s an aborted swing takes to put its foot down        # back_right, front_right, back_left, front_left
 # Barycentric weights of the body-position candidates over the support triangle.
 _TRI_WEIGHTS = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 3) for b in np.linspace(0, 1, 3)
                          if a + b <= 1 + 1e-9] + [(0.5, 0.25, 0.25), (0.25, 0.5, 0.25), (0.25, 0.25, 0.5)])
@@ -522,6 +523,20 @@ class CrawlGait:
 
     # -------------------------------------------------------- output
 
+    def _abort_swing(self, st, p, tau: float) -> None:
+        """The centre of mass is leaving the support triangle: the swing foot, at p, goes down
+        where it is, straight below (at most 5 cm below where it lifted), from time tau."""
+        z = float(terrain_height(self.terrain, p[0], p[1])) + self.model.foot_radius
+        st.update(target=np.array([p[0], p[1], max(z, st["start"][2] - 0.05)]), t_abort=tau, abort_from=p)
+        self.aborts += 1
+
+    def _lowering(self, st, tau: float):
+        """An aborted swing's foot at time tau, going straight down over ABORT_DOWN, and
+        whether it is down."""
+        a = float(min_jerk((tau - st["t_abort"]) / ABORT_DOWN))
+        down = st["target"] - [0.0, 0.0, self.cfg.touchdown_depth]
+        return st["abort_from"] + a * (down - st["abort_from"]), a >= 1.0
+
     def _swing_point(self, st, s: float) -> np.ndarray:
         start, target = st["start"], st["target"]
         down = target[2] - self.cfg.touchdown_depth
@@ -559,21 +574,13 @@ class CrawlGait:
         if tau < t_lift:
             phase = "shift"
         elif "t_abort" in st:
-            # Aborted swing: lower the foot straight down over 0.1 s, then settle as usual.
-            a = float(min_jerk((tau - st["t_abort"]) / 0.1))
-            down = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
-            feet[leg] = st["abort_from"] + a * (down - st["abort_from"])
-            stance[leg] = a >= 1.0
-            done = tau - st["t_abort"] >= 0.1 + cfg.settle_time
+            # Aborted swing: the foot goes straight down, then settles as usual.
+            feet[leg], stance[leg] = self._lowering(st, tau)
+            done = tau - st["t_abort"] >= ABORT_DOWN + cfg.settle_time
         elif tau < t_lift + cfg.swing_time:
             p = self._swing_point(st, (tau - t_lift) / cfg.swing_time)
             if self._tipping(st):
-                # The centre of mass is leaving the support triangle: put the foot down where
-                # it is, straight below, and carry on from four feet (the next step re-plans).
-                z = float(terrain_height(self.terrain, p[0], p[1])) + self.model.foot_radius
-                st.update(target=np.array([p[0], p[1], max(z, st["start"][2] - 0.05)]), t_abort=tau,
-                          abort_from=p)
-                self.aborts += 1
+                self._abort_swing(st, p, tau)       # carry on from four feet; the next step re-plans
             feet[leg] = p
             stance[leg] = False
             phase = "swing"
