@@ -15,6 +15,8 @@ that raises returns damping with the reason instead of raising out of the loop.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,11 +27,12 @@ from common.model import load_model, standing_pose
 from lcmtypes import executor_status_t, joint_command_t
 
 from .flow import make_gait
-from .gait import GaitConfig
+from .gait import GaitConfig, GaitOutput
 from .playback import IntegralController, PlaybackConfig, Transition, pose_error, sample_at
 from .policy import Choice, NearestStepPolicy
+from .rise import rise_in_place
 from .statics import gravity_torques
-from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action
+from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action, tilt_of
 from .spline import CubicSpline
 
 M = executor_status_t
@@ -150,7 +153,8 @@ class LimpState(ModeState):
 
 
 class StandState(ModeState):
-    """Rise by a cubic spline to the standing pose, then hold the feet where they are."""
+    """Rise by a cubic spline to the standing pose (or, sat down by damping on four feet, in
+    place: executor/rise.py), then hold the feet where they are."""
 
     mode = M.MODE_STAND
 
@@ -158,7 +162,15 @@ class StandState(ModeState):
         c = self.core
         if prev in (M.MODE_LIMP, M.MODE_DAMP):       # from the ground: rise; else already up
             c.holding = False
-            c.spline = CubicSpline.with_speed(inp.q, standing_pose(), c.cfg.stand_speed)
+            # Damping or limp may have sat the robot down beyond the tilt limit: the rise may
+            # level it, so the limit follows the least tilt seen since (ExecutorCore._tilt_limit).
+            c.rise_tilt = tilt_of(inp.body.quat) if inp.body is not None else None
+            # Sat down by damping on four feet: rise where it stands (executor/rise.py); else
+            # (lying limp, a foot in the air) by a joint spline to the standing pose.
+            c.rise = (rise_in_place(inp.q, inp.body, c.terrain, c.model, c.cfg.gait.com_offset)
+                      if prev == M.MODE_DAMP else None)
+            c.spline = (None if c.rise is not None else
+                        CubicSpline.with_speed(inp.q, standing_pose(), c.cfg.stand_speed))
             c.spline_t0 = inp.t
         elif prev == M.MODE_PLAYBACK:                # up, somewhere on the course: hold it there
             c.begin_hold_feet(inp)
@@ -169,6 +181,17 @@ class StandState(ModeState):
         c = self.core
         c.gait_clock += dt
         self.walk_ready = c.holding
+        if not c.holding and c.rise is not None:
+            tau = inp.t - c.spline_t0
+            body, feet = c.rise.body_at(tau), c.rise.feet_at(tau)
+            stance = np.ones(4, bool)
+            q = c.gait.joint_targets(GaitOutput(feet, body, stance, c.gait.steps_done, "rise", -1))
+            cmd = c.pd(q)
+            if c.cfg.gravity_ff:
+                cmd.tau_ff = gravity_torques(inp.q, inp.body, stance, c.model)
+            if c.rise.done(tau):
+                c.begin_hold_feet(inp)
+            return Control(cmd, body_target=body, feet_target=feet)
         if not c.holding:
             q, qd = c.spline(inp.t - c.spline_t0)
             cmd = c.pd(q, qd)
@@ -471,9 +494,11 @@ class ExecutorCore:
         self.reason = "waiting for state"
         self.gait = make_gait(config.gait, terrain, self.model)
         self.velocity = np.zeros(3)      # this tick's teleop velocity, clipped
-        self.spline = None               # stand: the rise
+        self.spline = None               # stand: the rise in joint space ...
+        self.rise = None                 # ... or in place, feet held (executor/rise.py)
         self.spline_t0 = 0.0
         self.holding = False             # stand: risen and holding the feet
+        self.rise_tilt = None            # stand: least tilt seen since a rise began, rad
         self.last_pd = None              # last PD command, for hold
         self.resume = None               # mode to go back to after a hold
         self.gait_clock = 0.0            # advances only while the gait may move
@@ -512,6 +537,7 @@ class ExecutorCore:
         """Standing done: hold the feet where they are now, body over them (walk-ready)."""
         self.start_crawl(inp)
         self.holding = True
+        self.rise_tilt = None
         self.reason = "standing"
 
     def start_crawl(self, inp: TickInput):
@@ -596,7 +622,7 @@ class ExecutorCore:
         self._requests(inp)
         verdict = pre_check(self.cfg.safety, inp.joint_age, inp.pose_age, inp.pose_valid,
                             None if inp.body is None else inp.body.quat, self._estop_latched,
-                            inp.estop_reason)
+                            inp.estop_reason, self._tilt_limit(inp))
         if verdict.action == "estop":
             self._estop_latched = True
             self.change(M.MODE_ESTOP, inp, None if self.mode == M.MODE_ESTOP else verdict.reason)
@@ -611,6 +637,22 @@ class ExecutorCore:
         if nxt is not None:
             self.change(nxt[0], inp, nxt[1])
         return self._finish(control, ran)
+
+    def _tilt_limit(self, inp: TickInput) -> float:
+        """The tilt bound of this tick. It guards a robot holding itself up: limp or damped
+        there is nothing to stop. A rise that began beyond the limit (damping sat the robot
+        down tilted) goes on while it levels the body: until the rise ends the bound is the
+        least tilt seen since it began plus a margin (never below the limit), so that the
+        body's sway as it comes level does not stop it."""
+        sc = self.cfg.safety
+        if self.mode in (M.MODE_LIMP, M.MODE_DAMP):
+            return math.inf
+        rising = self.rise_tilt is not None and not self.holding and (
+            self.mode == M.MODE_STAND or (self.mode == M.MODE_HOLD and self.resume == M.MODE_STAND))
+        if not rising or inp.body is None or not inp.pose_valid:
+            return sc.max_tilt
+        self.rise_tilt = min(self.rise_tilt, tilt_of(inp.body.quat))
+        return max(sc.max_tilt, self.rise_tilt + sc.rise_tilt_margin)
 
     def _requests(self, inp: TickInput) -> None:
         if inp.request == "reset" and not inp.estop:

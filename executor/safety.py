@@ -23,6 +23,9 @@ class SafetyConfig:
     stale_after: float = 0.050      # BODY_POSE or JOINT_STATE older than this: hold
     damp_after: float = 0.300       # ... stale this long: damp
     max_tilt: float = 0.5           # roll or pitch beyond this: e-stop
+    # A rise from a tilted rest (damping sat the robot down beyond max_tilt) may go on while
+    # the tilt stays within this of the least tilt seen since the rise began.
+    rise_tilt_margin: float = 0.1
     limit_margin: float = 0.01      # keep set-points this far inside the joint limits, rad
     max_kp: float = 50.0
     max_kd: float = 2.0
@@ -35,14 +38,23 @@ class Verdict:
     reason: str = ""
 
 
+def tilt_of(quat) -> float:
+    """The larger of |roll| and |pitch|, rad: what the tilt limit bounds."""
+    roll, pitch, _ = quat_to_rpy(quat)
+    return max(abs(roll), abs(pitch))
+
+
 def pre_check(cfg: SafetyConfig, joint_age: float, pose_age: float, pose_valid: bool,
-              quat, estop: bool, estop_reason: str = "") -> Verdict:
+              quat, estop: bool, estop_reason: str = "", tilt_limit: float | None = None) -> Verdict:
+    """tilt_limit: the bound on roll and pitch this tick (default cfg.max_tilt; inf: none,
+    when the robot is not holding itself up)."""
     if estop:
         return Verdict("estop", estop_reason or "e-stop")
+    limit = cfg.max_tilt if tilt_limit is None else tilt_limit
     if quat is not None and pose_valid and pose_age <= cfg.stale_after:
         roll, pitch, _ = quat_to_rpy(quat)
-        if abs(roll) > cfg.max_tilt or abs(pitch) > cfg.max_tilt:
-            return Verdict("estop", f"{TILT_REASON}: roll {roll:.2f}, pitch {pitch:.2f} rad beyond {cfg.max_tilt}")
+        if abs(roll) > limit or abs(pitch) > limit:
+            return Verdict("estop", f"{TILT_REASON}: roll {roll:.2f}, pitch {pitch:.2f} rad beyond {limit:.2f}")
     stale = []
     if joint_age > cfg.stale_after:
         stale.append(f"JOINT_STATE {joint_age * 1e3:.0f} ms old")

@@ -119,7 +119,11 @@ class Bridge:
     # -- the loop ----------------------------------------------------------------------
 
     def handle_frames(self, frames) -> None:
+        """Every frame goes through the estimator; the newest estimate of the batch is
+        published. More than one frame in a batch is a backlog (the bridge or the machine
+        stalled): published now, its older poses would reach the executor as fresh ones."""
         self._note_source_input()
+        newest = None
         for f in frames:
             rejected = self.est.counters.rejected
             e = self.est.update(f)
@@ -132,13 +136,16 @@ class Bridge:
             if not e.accepted:
                 self.last_error = e.reason
             if e.frame_utime:                 # nothing to publish before a first good pose
-                self._publish_pose(e)
-                if f.recv_ns:
-                    self.recv_to_publish_ns.append(time.monotonic_ns() - f.recv_ns)
+                newest = (e, f)
             if self.wall_clock is None or self.cfg.bridge.stamps == "auto":
                 self.wall_clock = abs(now_utime() - int(f.stamp_us)) < 60_000_000
             if e.accepted and self.wall_clock:
                 self._src_latency.append((now_utime() - int(f.stamp_us)) * 1e-3)
+        if newest is not None:
+            e, f = newest
+            self._publish_pose(e)
+            if f.recv_ns:
+                self.recv_to_publish_ns.append(time.monotonic_ns() - f.recv_ns)
 
     def maybe_hold(self) -> None:
         now = time.monotonic()

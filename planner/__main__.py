@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -384,15 +385,25 @@ def add_serve(sub):
     return p
 
 
+def _stop_while_loading(signum, _frame):
+    """SIGINT or SIGTERM before the process serves (loading, the first transfer, seconds on
+    a loaded machine): stop now, as a launcher's stop asks, rather than at the end of it."""
+    log.info("stopped by %s while loading", signal.Signals(signum).name)
+    raise SystemExit(0)
+
+
 def cmd_serve(args) -> int:
     from .serve import serve
     from .service import PlannerService
+    for sig in (signal.SIGINT, signal.SIGTERM):  # also where the parent left SIGINT ignored
+        signal.signal(sig, _stop_while_loading)
     terrain = load_terrain(args.terrain, terrain_dir=args.terrain_dir)
     library, source = _source_library(args, terrain)
     service = PlannerService(terrain, library, None if args.transferred else source,
                              basis=PCABasis.load(args.basis))
     if library is not None:
         t0 = time.perf_counter()
+        log.info("transferring %d steps onto %s", len(library), terrain.name)
         lib = service.transferred()              # before the first goal, not after it
         log.info("library on %s: %d of %d steps in %.2f s", terrain.name, len(lib), len(library),
                  time.perf_counter() - t0)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from common.frames import Pose, quat_from_rpy
+from common.frames import Pose, quat_from_rpy, quat_to_rpy
 from common.kinematics import feet_world
 from common.model import load_model, standing_pose
 from lcmtypes import executor_status_t, joint_command_t
@@ -130,6 +130,86 @@ def test_tilt_beyond_limit_is_an_estop():
     assert out.mode == ESTOP and "tilt" in out.reason
 
 
+def test_a_rise_from_a_tilted_rest_goes_on_while_it_levels_the_body():
+    """Damping during a 1 s mocap drop-out can sit the robot down beyond the tilt limit; when
+    the pose returns it rises from there (no e-stop at the first fresh pose), and the limit
+    comes back once the body is level again."""
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    assert out.mode == DAMP
+    robot.q = standing_pose() * 0.3                 # sat down: the rise takes a while
+    pos = robot.body.pos.copy()
+    for k, tilt in enumerate(np.linspace(0.8, 0.45, 40)):
+        out = core.tick(robot.input(t + k * DT, body=Pose(pos, quat_from_rpy(tilt, 0.0, 0.0))))
+        assert out.mode == STAND and not core.holding, (k, out.reason)
+    # Level again: the sway of a rise stays allowed up to the margin, not beyond.
+    out = core.tick(robot.input(t + 40 * DT, body=Pose(pos, quat_from_rpy(0.55, 0.0, 0.0))))
+    assert out.mode == STAND, out.reason
+    out = core.tick(robot.input(t + 41 * DT, body=Pose(pos, quat_from_rpy(0.62, 0.0, 0.0))))
+    assert out.mode == ESTOP and "tilt" in out.reason
+
+
+def test_a_rise_that_tilts_the_body_further_is_an_estop():
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    pos = robot.body.pos.copy()
+    robot.q = standing_pose() * 0.3
+    out = core.tick(robot.input(t, body=Pose(pos, quat_from_rpy(0.0, 0.7, 0.0))))
+    assert out.mode == STAND
+    out = core.tick(robot.input(t + DT, body=Pose(pos, quat_from_rpy(0.0, 0.65, 0.0))))
+    assert out.mode == STAND
+    out = core.tick(robot.input(t + 2 * DT, body=Pose(pos, quat_from_rpy(0.0, 0.76, 0.0))))
+    assert out.mode == ESTOP and "beyond 0.75" in out.reason
+
+
+def test_the_tilt_limit_holds_again_once_the_rise_has_ended():
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    pos = robot.body.pos.copy()
+    out = core.tick(robot.input(t, body=Pose(pos, quat_from_rpy(0.0, 0.7, 0.0))))
+    assert out.mode == STAND                       # joints already at standing: a short rise
+    out, t = run(core, robot, t + DT, 2.0)
+    assert core.holding and out.mode == STAND
+    out = core.tick(robot.input(t, body=Pose(pos, quat_from_rpy(0.0, 0.55, 0.0))))
+    assert out.mode == ESTOP and "beyond 0.50" in out.reason
+
+
+def test_sat_down_by_damping_on_four_feet_it_rises_in_place():
+    """After damping has sat the robot down, lower and tilted, with its feet on the ground, it
+    rises without moving the feet: the body goes level, over the feet, to standing height."""
+    from common.kinematics import ik_world
+    from common.terrain import load_terrain
+    terrain = load_terrain("flat")
+    robot = PerfectRobot()
+    z0 = float(terrain.height(0.3, 0.3)) + robot.body.pos[2]
+    robot.body = Pose(np.array([0.3, 0.3, z0]), np.array([1.0, 0, 0, 0]))
+    core = ExecutorCore(terrain=terrain)
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    assert out.mode == DAMP
+    feet = feet_world(robot.q, robot.body)
+    sat = Pose(robot.body.pos + [0.02, -0.01, -0.06], quat_from_rpy(0.2, -0.15, 0.05))
+    robot.q, robot.body = ik_world(feet, sat), sat
+    out = core.tick(robot.input(t))
+    assert out.mode == STAND and core.rise is not None and core.spline is None
+    for k in range(1, 600):
+        np.testing.assert_allclose(feet_world(out.command.q_des, out.body_target), feet, atol=2e-3)
+        robot.apply(out)
+        out = core.tick(robot.input(t + k * DT))
+        if core.holding:
+            break
+    assert core.holding and out.mode == STAND
+    np.testing.assert_allclose(robot.body.pos[:2], feet[:, :2].mean(axis=0), atol=0.01)
+    assert abs(robot.body.pos[2] - z0) < 0.03
+    assert np.abs(np.array(quat_to_rpy(robot.body.quat)[:2])).max() < 1e-6
+
+
 def test_teleop_walks_and_zero_returns_to_standing():
     robot = PerfectRobot()
     core = ExecutorCore()
@@ -232,3 +312,23 @@ def test_warm_up_runs_the_standing_and_step_planning_paths():
     for autostand in (True, False):                     # --no-autostand warms up too
         core = warm_up(ExecutorConfig(autostand=autostand), load_terrain("flat,rocks1"))
         assert core.mode == WALK and core.gait.planned > 0
+
+
+def test_a_rise_in_place_puts_a_lifted_foot_down_before_it_moves_the_body():
+    from common.frames import Pose as P
+    from common.model import load_model
+    from common.terrain import load_terrain
+    from executor.rise import rise_in_place
+    terrain, model = load_terrain("flat"), load_model()
+    body = P(np.array([0.3, 0.3, 0.10]), quat_from_rpy(0.1, -0.1, 0.0))
+    feet = feet_world(standing_pose(), P(np.array([0.3, 0.3, 0.145]), np.array([1.0, 0, 0, 0])))
+    feet[1, 2] += 0.02                                  # a swing caught 2 cm above the ground
+    from common.kinematics import ik_world
+    rise = rise_in_place(ik_world(feet, body), body, terrain, model)
+    assert rise is not None and rise.t_down > 0
+    for tau in np.linspace(0.0, rise.t_down, 6):
+        np.testing.assert_allclose(rise.body_at(tau).pos, body.pos)
+    np.testing.assert_allclose(rise.feet_at(rise.t_down)[1, 2], feet[0, 2], atol=1e-3)
+    assert not rise.done(rise.t_down + 0.5 * rise.duration) and rise.done(rise.t_down + rise.duration)
+    feet[1, 2] += 0.03                                  # 5 cm up: not standing on it
+    assert rise_in_place(ik_world(feet, body), body, terrain, model) is None

@@ -382,3 +382,19 @@ def test_command_line_defaults_come_from_the_config_dataclasses():
     assert cfg.source == {"type": "mavlink"} and cfg.estimator.rate_hz == 100.0
     cfg = build_config(argparse.Namespace(config=str(vicon), **{**none, "rate": 50.0}))
     assert cfg.estimator.rate_hz == 50.0 and cfg.estimator.max_missed == 5
+
+
+def test_a_backlog_after_a_stall_publishes_only_its_newest_pose():
+    """A stalled bridge finds a second of frames waiting: the old ones go through the
+    estimator but are not published, or the executor would take a 1 s old pose as fresh."""
+    from mocap_bridge.__main__ import Bridge
+    from mocap_bridge.config import MocapConfig
+    src, bus = _ListSource(), _Bus()
+    bridge = Bridge(src, MocapConfig(calibration=SIM_FRAME), bus)
+    backlog = [ned_frame(truth(0.01 * k), 10_000 * (k + 1)) for k in range(100)]
+    bridge.handle_frames(backlog)
+    poses = [m for ch, m in bus.sent if ch == "BODY_POSE"]
+    assert len(poses) == 1
+    newest = truth(0.99)
+    np.testing.assert_allclose(poses[0].pos, newest.pos, atol=1e-6)
+    assert bridge.est.counters.frames == 100

@@ -219,3 +219,35 @@ def test_the_stack_walks_a_plan_from_a_goal_to_the_goal_in_real_time(tmp_path):
     end = np.array([m.pos for _, m in ev["BODY_POSE"]][-1])
     assert np.hypot(*(end[:2] - goal)) <= 0.08
     assert status[-1].plan_id == done[-1].plan_id
+
+
+def test_a_stop_signal_during_the_first_transfer_stops_the_planner_at_once(lcm_url, tmp_path):
+    """A launcher's SIGINT that comes while the planner still transfers its library (seconds on
+    a loaded machine) stops it then, also when its parent left SIGINT ignored (a shell's
+    background job), instead of after the transfer."""
+    import signal
+    import subprocess
+    import sys
+
+    from tools.processes import REPO
+    log_path = tmp_path / "planner.log"
+    with open(log_path, "w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "planner", "serve", "--terrain", "flat,flat,flat,flat,flat,flat",
+             "--library", "data/libraries"], cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+            env={**__import__("os").environ, "LCM_DEFAULT_URL": lcm_url, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        end = time.monotonic() + 60
+        while "transferring" not in log_path.read_text():
+            assert proc.poll() is None and time.monotonic() < end, log_path.read_text()
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        t0 = time.monotonic()
+        rc = proc.wait(timeout=10)
+        took = time.monotonic() - t0
+    finally:
+        stop(proc)
+    text = log_path.read_text()
+    assert rc == 0 and "stopped by SIGINT while loading" in text, text
+    assert "serving" not in text and took < 3.0, (took, text)

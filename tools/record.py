@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from common.bus import lcm_url
+from common.rate import add_rt_priority_option, set_realtime
 
 
 def logger_executable() -> str:
@@ -28,6 +29,8 @@ def main(argv=None) -> int:
     ap.add_argument("out", help="log file to write (its folder is created)")
     ap.add_argument("--channels", default=None, help="regular expression of channels to record")
     ap.add_argument("--force", action="store_true", help="overwrite an existing file")
+    add_rt_priority_option(ap, "starve the recorder while it drains the bus (lcm-logger keeps "
+                               "30 messages per subscription; a longer stall loses the rest)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if out.exists() and not args.force:
@@ -41,6 +44,7 @@ def main(argv=None) -> int:
         cmd += ["--channel", args.channels]
     cmd += ["--lcm-url", lcm_url()]          # the same URL (and receive buffer) as every Bus
     cmd.append(str(out))
+    set_realtime(args.rt_priority)           # kept across exec: lcm-logger runs under it
     os.execv(cmd[0], cmd)
 
 
