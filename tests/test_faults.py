@@ -8,9 +8,10 @@ share one stack, one after the other (each measured up to the next). CAN loss ru
 10 %: 1 % is in the full table (`trajlib faults --only "CAN loss 1"`), bounded by 5 %.
 
 The log: read to its end, nothing lost on the way (a second listener on the bus saw every
-JOINT_COMMAND before the fault), and lcm-logger's own losses bounded: on the shared 2-core
-machine it lost 2-6 of about 700 commands in some runs that the other listener all received
-(docs/results.md, "Faults"); the table reports them exactly.
+JOINT_COMMAND before the fault), and lcm-logger's own losses bounded: with normal scheduling
+on the shared 2-core machine it lost 2-47 of about 700 commands in some runs that the other
+listener all received; under SCHED_FIFO (config/sim.toml's RT_PRIORITY) none in the runs
+measured (docs/results.md, "Faults"). The table reports them exactly.
 """
 
 import math
