@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -387,9 +388,12 @@ def add_serve(sub):
 
 def _stop_while_loading(signum, _frame):
     """SIGINT or SIGTERM before the process serves (loading, the first transfer, seconds on
-    a loaded machine): stop now, as a launcher's stop asks, rather than at the end of it."""
+    a loaded machine): stop now, as a launcher's stop asks, rather than at the end of it.
+    Nothing is open or half-written yet; an exit that unwinds would wait for the transfer's
+    worker threads to finish their blocks."""
     log.info("stopped by %s while loading", signal.Signals(signum).name)
-    raise SystemExit(0)
+    logging.shutdown()
+    os._exit(0)
 
 
 def cmd_serve(args) -> int:
