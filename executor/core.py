@@ -237,10 +237,11 @@ class PlaybackState(ModeState):
     distance of its start feet to the measured ones), transition (every joint along a cubic
     spline to the step's first set-points), action (the recorded set-points at 100 Hz
     through the per-foot integral controller, feed-forward torques for the recorded stance),
-    crawl (a planned step: its foothold goes to the crawl, which moves the robot), and then
-    choose again. It ends at the plan's goal, when no step is left within reach, on a step
-    that ends too far from its recorded end, or after the step under way when `stand` is
-    asked for; the reason goes into EXECUTOR_STATUS and the robot stands where it is."""
+    crawl (a planned step: its foothold goes to the crawl, which moves the robot; walked
+    again when its foot came down short of the foothold), and then choose again. It ends at
+    the plan's goal, when no step is left within reach, on a step that ends too far from its
+    recorded end, or after the step under way when `stand` is asked for; the reason goes
+    into EXECUTOR_STATUS and the robot stands where it is."""
 
     mode = M.MODE_PLAYBACK
 
@@ -259,6 +260,7 @@ class PlaybackState(ModeState):
         self.stance = np.ones(4, bool)
         self.crawl_from = 0              # the crawl's step count when a planned step began
         self.played = 0                  # recorded steps played (planned ones: the crawl counts)
+        self.retries = 0                 # times the planned step under way was walked again
         self.stop_requested = False
         self.exit = None                 # (mode, reason) once playback is over
         self.goal_reached = False
@@ -357,7 +359,7 @@ class PlaybackState(ModeState):
                          f"{self.cfg.max_start_distance:g} m)")
             return
         self.policy.mark_done(choice.index)
-        self.index = choice.index
+        self.index, self.retries = choice.index, 0
         step = self.library[self.index]
         self.t = 0.0
         if step.n == 0:
@@ -403,6 +405,14 @@ class PlaybackState(ModeState):
                 self._finish(M.MODE_STAND, f"aborted after step {self.index}: body {err:.3f} m and "
                              f"{tilt:.2f} rad tilt from its recorded end (bounds {self.cfg.abort_error:g} m, "
                              f"{self.cfg.abort_tilt:g} rad)")
+                return
+        elif self.retries < self.cfg.planned_retries:
+            missed = self._planned_reach(step, feet_world(inp.q, inp.body, c.model))
+            if missed > self.cfg.planned_landing:
+                self.retries += 1
+                c.reason = (f"playing plan {self.library.plan_id}: step {self.index} again, its foot "
+                            f"came down {missed:.3f} m from its foothold")
+                self._begin_crawl(inp, step)
                 return
         lib = self.library
         if lib.goal is not None and self.index == len(lib) - 1:

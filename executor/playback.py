@@ -57,6 +57,11 @@ class PlaybackConfig:
     # A planned step's swing foot at most this far from its foothold: the crawl's longest
     # step (0.11 m) and a margin for the feet's drift since the plan.
     max_planned_reach: float = 0.16   # m
+    # A planned step whose swing foot came down further than this from its foothold (the
+    # crawl aborted the swing, its centre of mass leaving the support triangle) is walked
+    # again from where the feet are: the plan's next footholds assume that foot is there.
+    planned_landing: float = 0.03     # m
+    planned_retries: int = 2          # at most this many times in a row
     # A step that ends with the body further than this from its recorded end, or tilted
     # further than abort_tilt from it, aborts to stand.
     abort_error: float = 0.06        # m

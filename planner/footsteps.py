@@ -62,6 +62,10 @@ class FootstepConfig:
     weight: float = 2.0                 # A* inflation: plans at most this much above optimal
     terrain_weight: float = 1.0         # foothold cost (common.footholds units) per step
     grid: float = 0.01                  # stances closer than this per foot are one node, m
+    # The legs swing in the crawl's cyclic order (SWING_ORDER), as the crawl that walks the
+    # plan does: any other order (both front legs, then both rear ones) asks the crawl for
+    # body shifts across the whole stance between steps, which slip the feet on rough ground.
+    crawl_order: bool = True
     max_expansions: int = 20000
     time_budget: float = 2.0            # s
     foothold: FootholdWeights = field(default_factory=FootholdWeights)
@@ -347,9 +351,7 @@ class FootstepPlanner:
         cy, sy = math.cos(yaw), math.sin(yaw)
         R2 = np.array([[cy, -sy], [sy, cy]])
         out = []
-        for leg in SWING_ORDER:
-            if leg == node.last:
-                continue
+        for leg in self._next_legs(node.last, feet, target):
             xy = (self._nominal[leg] + self._offsets) @ R2.T + (fr.x, fr.y)
             if target is not None:
                 # Straight towards the target's foot, onto it when it is within a stride.
@@ -378,6 +380,18 @@ class FootstepPlanner:
                 out.append((new, leg, step_cost,
                             PlannedStep(leg, feet, new, bodies[best[k]].copy(), yaw, pitch, step_cost)))
         return out
+
+    def _next_legs(self, last, feet, target):
+        """The legs that may swing after `last` (-1: none yet): any other one, or in the
+        crawl's order the next one, passing over feet already on the target's (unless all
+        are: then the next one steps off and back, as a foot twice in a row may not)."""
+        if last < 0 or not self.cfg.crawl_order:
+            return [leg for leg in SWING_ORDER if leg != last]
+        k = SWING_ORDER.index(last)
+        order = [SWING_ORDER[(k + i) % 4] for i in range(1, 4)]
+        off = [leg for leg in order
+               if target is None or np.linalg.norm(feet[leg] - target[leg]) > self.cfg.target_tol]
+        return (off or order)[:1]
 
     def _direct(self, start, target):
         """Each foot that is off the target but within a stride of it stepped straight onto

@@ -6,7 +6,8 @@ foot distances (the goal is a candidate too, by four times its centre's distance
 tolerance, the same scale). Each edge p -> p' is filled by the footstep planner when the
 graph is built; its cost is roughly the number of additional steps, planned steps costing
 more than recorded ones (they are the risky ones). An edge the planner cannot fill is left
-out.
+out. Beyond the paper (docs/planner.md): bridges across gaps, and the footstep planner's
+own plan from the start to the goal as an edge and a spine that steps join onto and off.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ class GraphConfig:
     progress: float = 0.01              # a step "ends nearer the goal" by at least this, m
     gap_successors: int = 2             # planned bridges across a gap from one node
     direct_goal: bool = True            # an edge start -> goal by the footstep planner alone
+    spine_joins: int = 3                # stances of that plan tried for a join onto or off it
     max_gap: float = 2.0                # sum of foot distances beyond which no edge is tried, m
     goal_gap: float = 0.8               # the goal is tried from every node this near it (same metric)
     edge_expansions: int = 400          # footstep-planner budget per edge
@@ -116,6 +118,13 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
     # A bridge that finds nothing costs its whole budget, and there are other ways across.
     bridge_planner = FootstepPlanner(planner.terrain, dataclasses.replace(edge_cfg, max_expansions=c.bridge_expansions),
                                      planner.model)
+    # Beyond the paper: the footstep planner's own plan from the start to the goal, with its
+    # full budget, is an edge, so that the search never does worse than the planner alone.
+    # Its stances are a spine that library steps join from and rejoin: where the transferred
+    # steps lie in clusters further apart than an edge's budget bridges (spurious matches on
+    # a flat start board, steps back home on a board further on), the search can still walk
+    # the planner's steps up to a cluster, the recorded ones through it, and on.
+    spine = _spine(g, planner) if c.direct_goal else None
     for k, p in enumerate(sources):
         final = g.final_feet(p)
         d = foot_distance(final[None], S) if n else np.zeros(0)
@@ -132,10 +141,11 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
             # Beyond the paper: none of them leads nearer the goal, so also the nearest steps
             # that do, joined directly or else by the footstep planner's search; a gap wider
             # than the spacing of the steps around it is then still bridged forwards.
+            # The bridges may go to the nearest ones too: they were only tried directly.
             ahead = np.flatnonzero(progressing & (d <= c.max_gap))
-            ahead = [int(i) for i in ahead[np.argsort(d[ahead])[:c.successors]] if int(i) not in near]
-            more = [e for e in (_fill(g, p, q, final, edge_planner, c, search=False) for q in ahead)
-                    if e is not None]
+            ahead = [int(i) for i in ahead[np.argsort(d[ahead])[:c.successors]]]
+            more = [e for e in (_fill(g, p, q, final, edge_planner, c, search=False)
+                                for q in ahead if q not in near) if e is not None]
             for q in ahead if not more else ():
                 e = _fill(g, p, q, final, bridge_planner, c, search=True)
                 if e is not None:
@@ -144,14 +154,15 @@ def build_graph(step_start, step_final, start_feet, goal, tolerance: float,
                         break
             edges += more
         if p == g.START and c.direct_goal:
-            # Beyond the paper: the footstep planner's own plan from the start to the goal,
-            # with its full budget, is an edge too: the search then never does worse than
-            # the planner alone, and takes library steps wherever they cost less.
-            edge = _fill(g, p, g.GOAL, final, planner, c, search=True)
-            if edge is not None:
-                edges.append(edge)
+            if spine is not None:
+                edges.append(Edge(g.GOAL, spine, c.planned_step_cost * len(spine.steps)))
+                edges += _onto_spine(g, spine, edge_planner, c)
         elif dg <= c.goal_gap or p in nearest_goal:
             edge = _fill(g, p, g.GOAL, final, edge_planner, c, search=True)
+            if edge is not None:
+                edges.append(edge)
+        if p != g.START and spine is not None:
+            edge = _off_spine(g, p, final, spine, edge_planner, c)
             if edge is not None:
                 edges.append(edge)
         g.edges[p] = edges
@@ -180,3 +191,63 @@ def _fill(g, p, q, final, planner, c, search: bool) -> Edge | None:
         g.plans_failed += 1
         return None
     return Edge(q, plan, arrive + c.planned_step_cost * len(plan.steps))
+
+
+def _spine(g, planner) -> FootstepPlan | None:
+    """The footstep planner's plan from the start stance to the goal, or None."""
+    g.plans_tried += 1
+    try:
+        return planner.plan(g.start_feet, goal=g.goal, tolerance=g.tolerance)
+    except FootstepPlanError:
+        g.plans_failed += 1
+        return None
+
+
+def _spine_stances(g, spine) -> np.ndarray:
+    """(m + 1, 4, 3): the start stance and the stance after each step of the spine."""
+    return np.array([g.start_feet] + [s.end_feet for s in spine.steps])
+
+
+def _part(steps) -> FootstepPlan:
+    """Steps of the spine and a join as one plan."""
+    return FootstepPlan(list(steps), sum(s.cost for s in steps), 0, 0.0)
+
+
+def _join(g, a, b, planner, c) -> list | None:
+    """The planned steps from stance a straight onto stance b (each foot within a stride of
+    its target; none when they already join), or None."""
+    if np.all(np.linalg.norm(a - b, axis=-1) <= c.joined):
+        return []
+    g.plans_tried += 1
+    try:
+        return planner.plan(a, target_feet=b, search=False).steps
+    except FootstepPlanError:
+        g.plans_failed += 1
+        return None
+
+
+def _onto_spine(g, spine, planner, c) -> list:
+    """Edges start -> q: the spine's steps up to one of its stances near q's start, then a
+    direct join onto q's, for every transferred step q that has one."""
+    stances = _spine_stances(g, spine)
+    out = []
+    for q in range(g.n_steps):
+        for k in np.argsort(foot_distance(stances, g.step_start[q][None]))[:c.spine_joins]:
+            join = _join(g, stances[k], g.step_start[q], planner, c)
+            if join is not None:
+                steps = spine.steps[:k] + join
+                out.append(Edge(q, _part(steps), c.recorded_step_cost + c.planned_step_cost * len(steps)))
+                break
+    return out
+
+
+def _off_spine(g, p, final, spine, planner, c) -> Edge | None:
+    """The edge p -> goal: a direct join from p's final stance onto one of the spine's
+    stances near it, then the spine's steps from there to the goal; None if none joins."""
+    stances = _spine_stances(g, spine)
+    for k in np.argsort(foot_distance(stances, final[None]))[:c.spine_joins]:
+        join = _join(g, final, stances[k], planner, c)
+        if join is not None:
+            steps = join + spine.steps[k:]
+            return Edge(g.GOAL, _part(steps), c.planned_step_cost * len(steps))
+    return None

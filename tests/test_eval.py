@@ -48,6 +48,16 @@ def test_bad_courses_and_policies_are_refused(source):
     assert main(["--course", "flat:x,0.3,0:1,0.3"]) == 2
 
 
+def test_a_spec_with_colons_keeps_them():
+    """Real boards are `real:NAME`: the start and goal are the trailing numeric parts."""
+    c = Course.parse("flat,real:B")
+    assert (c.spec, c.start, c.goal) == ("flat,real:B", (0.25, 0.305, 0.0), (1.0, 0.305))
+    c = Course.parse("flat,real:E,rocks1:0.3,0.2,0.1:1.1,0.25")
+    assert (c.spec, c.start, c.goal) == ("flat,real:E,rocks1", (0.3, 0.2, 0.1), (1.1, 0.25))
+    with pytest.raises(EvalError, match="with numbers"):
+        Course.parse("flat,real:B:0.25,y,0")
+
+
 def test_json_table(tmp_path):
     out = tmp_path / "eval.json"
     assert main(["--course", "flat:0.25,0.305,0:0.35,0.305", "--policies", "teleop", "--duration", "8",

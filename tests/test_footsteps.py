@@ -4,6 +4,8 @@ closed-form IK of common.kinematics for reach, plain geometry for support."""
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -12,8 +14,8 @@ from common.frames import Pose, quat_from_rpy
 from common.kinematics import feet_body, leg_ik
 from common.model import standing_pose
 from common.terrain import load_terrain
-from planner.footsteps import (FootstepConfig, FootstepPlanError, FootstepPlanner, inset_triangle,
-                               reachable)
+from planner.footsteps import (SWING_ORDER, FootstepConfig, FootstepPlanError, FootstepPlanner,
+                               inset_triangle, reachable)
 from planner.graph import GraphConfig, build_graph
 from planner.search import SearchError, search
 
@@ -124,6 +126,30 @@ def test_plan_to_a_target_stance_ends_on_it_whatever_the_leg_order(course):
     assert [s.leg for s in one.steps] == [2]
 
 
+def _in_crawl_order(legs) -> bool:
+    after = dict(zip(SWING_ORDER, SWING_ORDER[1:] + SWING_ORDER[:1]))
+    return all(after[a] == b for a, b in pairwise(legs))
+
+
+def test_plans_swing_the_legs_in_the_crawls_order(course):
+    """The crawl walks the plan: in its cyclic order (back right, front right, back left,
+    front left) each step asks for the body shift the crawl makes anyway."""
+    p = FootstepPlanner(course)
+    plan = p.plan(stance(course, 0.25, 0.305), goal=(1.0, 0.305), tolerance=0.03)
+    legs = [s.leg for s in plan.steps]
+    assert len(legs) > 8 and _in_crawl_order(legs)
+    # To a target: feet already on the target's are passed over, the rest keep the order.
+    start = stance(course, 0.3, 0.3)
+    target = start.copy()
+    target[[0, 1], 0] += (0.13, 0.06)                # front left more than a stride ahead
+    plan = p.plan(start, target_feet=target)
+    assert np.all(np.linalg.norm(plan.final_feet - target, axis=1) <= 0.02)
+    assert {s.leg for s in plan.steps} == {0, 1}
+    # The free order is still there for whoever wants it.
+    free = FootstepPlanner(course, FootstepConfig(crawl_order=False))
+    assert free.plan(stance(course, 0.25, 0.305), goal=(1.0, 0.305), tolerance=0.03).steps
+
+
 def test_budgets_and_bad_input_fail_clearly(course):
     p = FootstepPlanner(course, FootstepConfig(max_expansions=3))
     with pytest.raises(FootstepPlanError, match="3 expansions"):
@@ -182,3 +208,28 @@ def test_search_says_when_nothing_reaches_the_goal(course):
                     FootstepPlanner(course, FootstepConfig(max_expansions=10)), GraphConfig(edge_expansions=10))
     with pytest.raises(SearchError, match="no path to the goal"):
         search(g, planned_step_cost=3.0, max_stride=0.11)
+
+
+def test_steps_far_from_the_start_are_reached_along_the_planners_own_plan(course):
+    """Recorded steps in a cluster further from the start than an edge's budget bridges (the
+    transferred steps on a board further on, none between): the search walks the footstep
+    planner's own steps up to the cluster, the recorded ones through it, and on to the goal,
+    with fewer planned steps than the planner alone."""
+    y = 0.305
+    p, S, F = _crawl(course, 0.7, 1.25, y)           # 0.45 m beyond the start
+    start, goal = stance(course, 0.25, y), (1.45, y)
+    alone = p.plan(start, goal=goal, tolerance=0.03)
+    g = build_graph(S, F, start, goal, 0.03, p)
+    r = search(g, planned_step_cost=3.0, max_stride=p.cfg.max_stride)
+    kinds = "".join("l" if i.kind == "library" else "p" for i in r.items)
+    assert r.library_steps >= len(S) - 3 and r.planned_steps < len(alone.steps) - 10, kinds
+    assert kinds.startswith("p") and "l" * (len(S) - 3) in kinds
+    feet = start
+    for item in r.items:                             # the stances chain (within 2 cm)
+        s0 = S[item.step] if item.kind == "library" else item.planned.start_feet
+        assert np.all(np.linalg.norm(s0 - feet, axis=1) <= 0.02 + 1e-9)
+        feet = F[item.step] if item.kind == "library" else item.planned.end_feet
+    assert np.hypot(*(feet[:, :2].mean(axis=0) - goal)) <= 0.03 + 1e-9
+    # Without the joins onto and off the planner's plan the cluster is out of reach.
+    g = build_graph(S, F, start, goal, 0.03, p, GraphConfig(spine_joins=0))
+    assert search(g, planned_step_cost=3.0, max_stride=p.cfg.max_stride).library_steps == 0

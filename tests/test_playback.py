@@ -346,6 +346,61 @@ def test_planned_steps_are_walked_by_the_crawl():
     assert outs[-1].mode == M.MODE_STAND
 
 
+def _planned_gap_library(dx=0.06):
+    """Four standing steps with step 2 a planned one: the front-right foot dx forward."""
+    lib = standing_steps_library(n=4)
+    s = lib.steps[2]
+    end = s.start_feet.copy()
+    end[1, 0] += dx
+    lib.steps[2] = Step(s.start_feet, s.start_body_pos, s.start_body_quat, s.start_q, [], np.zeros((0, 12)),
+                        np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 4), bool), origin="planned",
+                        end_feet=end, planned_body=np.r_[s.start_body_pos, 0.0])
+    lib.goal = None
+    return lib
+
+
+class StuckFrontRight(PerfectRobot):
+    """The front-right leg's joints stay where they are while `stuck(core)` holds (a swing
+    that never gets under way, as an aborted one puts the foot down short)."""
+
+    def __init__(self, robot, core, stuck):
+        super().__init__(robot.q, robot.body)
+        self.core, self.stuck = core, stuck
+
+    def apply(self, out):
+        held = self.q[3:6].copy()
+        super().apply(out)
+        if self.stuck(self.core):
+            self.q[3:6] = held
+
+
+def test_a_planned_step_whose_foot_came_down_short_is_walked_again():
+    core, robot = ExecutorCore(), PerfectRobot()
+    lib = _planned_gap_library()
+    _, t = _stand(core, robot)
+    crawl0 = core.gait.steps_done
+    # Stuck until the step is walked again: the foot stays behind the first time.
+    robot = StuckFrontRight(robot, core, lambda c: c.states[M.MODE_PLAYBACK].retries == 0)
+    outs, t = _play(core, robot, t, 15.0, plan=lib, first="play")
+    # Walked twice: the second time it came down on its foothold (else a second retry).
+    assert core.gait.steps_done == crawl0 + 2
+    again = {o.reason for o in outs if "step 2 again" in o.reason}
+    assert len(again) == 1 and "from its foothold" in again.pop()
+    assert 3 in [o.plan_step for o in outs] and outs[-1].mode == M.MODE_STAND
+
+
+def test_a_planned_step_is_walked_again_at_most_planned_retries_times():
+    cfg = ExecutorConfig()
+    core, robot = ExecutorCore(cfg), PerfectRobot()
+    lib = _planned_gap_library()
+    _, t = _stand(core, robot)
+    crawl0 = core.gait.steps_done
+    robot = StuckFrontRight(robot, core, lambda c: True)
+    outs, t = _play(core, robot, t, 20.0, plan=lib, first="play")
+    assert core.gait.steps_done == crawl0 + 1 + cfg.playback.planned_retries
+    assert outs[-1].mode == M.MODE_STAND
+
+
 # ---------------------------------------------------------------- in the harness: a recorded walk
 
 TERRAIN = "flat,rocks1"              # a shipped board: rocks from x = 0.61 m

@@ -61,6 +61,14 @@ def footstep_config():
     return replace(FootstepConfig(), time_budget=600.0)
 
 
+def plan_config(tolerance: float):
+    """The library's planning with the footstep planner so bounded, on the graph's edges too
+    (GraphConfig.edge_time would cut an edge's search short on a loaded machine)."""
+    from planner.graph import GraphConfig
+    from planner.plan import PlanConfig
+    return PlanConfig(tolerance=tolerance, footsteps=footstep_config(), graph=GraphConfig(edge_time=600.0))
+
+
 class EvalError(TrajlibError):
     """A course or library that cannot be evaluated."""
 
@@ -74,6 +82,14 @@ class EvalConfig:
     jobs: int = 2                    # courses in parallel
 
 
+def _starts_with_number(part: str) -> bool:
+    try:
+        float(part.split(",")[0])
+    except ValueError:
+        return False
+    return True
+
+
 @dataclass(frozen=True)
 class Course:
     spec: str
@@ -82,16 +98,22 @@ class Course:
 
     @staticmethod
     def parse(text: str) -> "Course":
-        """SPEC[:X0,Y0,YAW:GX,GY]; without a start and goal: from x 0.25 to x 1.0 along the middle."""
+        """SPEC[:X0,Y0,YAW:GX,GY]; without a start and goal: from x 0.25 to x 1.0 along the middle.
+        The spec itself may hold colons (`flat,real:B`): the start and goal are the trailing
+        parts that begin with a number."""
         parts = text.split(":")
+        k = len(parts)
+        while k > 1 and _starts_with_number(parts[k - 1]):
+            k -= 1
+        spec, poses = ":".join(parts[:k]), parts[k:]
         try:
-            start = tuple(float(v) for v in parts[1].split(",")) if len(parts) > 1 else (0.25, Y, 0.0)
-            goal = tuple(float(v) for v in parts[2].split(",")) if len(parts) > 2 else (1.0, start[1])
+            start = tuple(float(v) for v in poses[0].split(",")) if poses else (0.25, Y, 0.0)
+            goal = tuple(float(v) for v in poses[1].split(",")) if len(poses) > 1 else (1.0, start[1])
         except ValueError:
             raise EvalError(f"course {text!r}: expected SPEC[:X0,Y0,YAW:GX,GY] with numbers") from None
-        if len(parts) > 3 or len(start) != 3 or len(goal) != 2:
+        if len(poses) > 2 or len(start) != 3 or len(goal) != 2:
             raise EvalError(f"course {text!r}: expected SPEC[:X0,Y0,YAW:GX,GY]")
-        return Course(parts[0], start, goal)
+        return Course(spec, start, goal)
 
     def __str__(self):
         return self.spec
@@ -190,16 +212,23 @@ def _play(course, terrain_dir, cfg, make_plan, policy) -> Row:
 
 def run_library(course, source: SourceLibrary, terrain_dir, cfg) -> Row:
     from common.terrain import load_terrain
-    from planner.plan import PlanConfig, plan_from_library
+    from planner.plan import plan_from_library
     src = load_terrain(source.terrain_spec, terrain_dir) if source.terrain_spec else None
 
     def make(terrain, stance):
-        res = plan_from_library(source.library, src, terrain, stance, course.goal,
-                                PlanConfig(tolerance=cfg.tolerance, footsteps=footstep_config()))
+        res = plan_from_library(source.library, src, terrain, stance, course.goal, plan_config(cfg.tolerance))
         rep = res.report
         return res.library, (f"plan: {rep['library_steps']} recorded + {rep['planned_steps']} planned, "
                              f"{rep['transfer']['matched']} of {rep['transfer']['of']} steps matched")
     return _play(course, terrain_dir, cfg, make, "library")
+
+
+def _aim(tolerance: float) -> float:
+    """The goal radius a plan aims at: inside the goal region by PlanConfig.goal_margin, as
+    the library's search aims (planner.plan.plan_transferred), since the executor checks the
+    full tolerance against the feet it measures. The same for both policies: a fair race."""
+    from planner.plan import PlanConfig
+    return max(tolerance - PlanConfig().goal_margin, 0.5 * tolerance)
 
 
 def run_footsteps(course, terrain_dir, cfg) -> Row:
@@ -209,7 +238,8 @@ def run_footsteps(course, terrain_dir, cfg) -> Row:
 
     def make(terrain, stance):
         try:
-            fp = FootstepPlanner(terrain, footstep_config()).plan(stance, goal=course.goal, tolerance=cfg.tolerance)
+            fp = FootstepPlanner(terrain, footstep_config()).plan(stance, goal=course.goal,
+                                                                  tolerance=_aim(cfg.tolerance))
         except FootstepPlanError as e:
             raise PlanError(str(e)) from None
         z = float(terrain.height(*course.goal))
