@@ -12,7 +12,10 @@ library (data/libraries: 171 steps in seven files, recorded on the project's log
 courses, with their stored height features) is there, it is also transferred onto the
 modified course by both matchers in the same run (its own rows: it was not recorded on these
 boards, so few of its steps match and it cannot feed the graph, which needs the walks). For comparison
-the footstep planner alone plans from the start to the goal. Each phase's wall time is the
+the footstep planner alone plans from the start to the goal. The fast matcher is timed on a
+new terrain (its terrain screen, the float32 projections of every candidate window, which do
+not depend on the library, made anew in each run) and with that screen kept from an earlier
+transfer onto the same terrain, as in the planner process. Each phase's wall time is the
 median of --repeat runs; the machine is shared, so only large differences mean anything.
 """
 
@@ -90,7 +93,7 @@ def main(argv=None) -> int:
     from planner.plan import PlanConfig, nominal_stance, plan_transferred
     from planner.footsteps import FootstepPlanner, FootstepPlanError
     from planner.synthetic import walking_library
-    from planner.transfer import transfer_library
+    from planner.transfer import clear_screen_cache, transfer_library
 
     real = SHARED.is_dir() and args.course is None
     src_spec, new_spec = (args.course, args.modified) if args.course else (REAL if real else OWN)
@@ -110,7 +113,11 @@ def main(argv=None) -> int:
           f"start ({xmin + 0.25:.2f}, {y:.2f}), goal ({goal[0]:.2f}, {goal[1]:.2f}); "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
 
-    fast_st, ref_st = {}, {}
+    fast_st, cold_st, ref_st = {}, {}, {}
+    # Cold: the fast matcher's terrain screen made anew each run (a terrain never seen);
+    # then kept, as in the planner process, which transfers onto the same terrain again.
+    t_cold, _ = timed(lambda: (clear_screen_cache(), transfer_library(lib, source, modified))[1], args.repeat,
+                      cold_st)
     t_fast, (transferred, rep) = timed(lambda: transfer_library(lib, source, modified), args.repeat, fast_st)
     t_ref, (ref_lib, _) = timed(lambda: transfer_library(lib, source, modified, method="reference"),
                                 args.repeat, ref_st)
@@ -139,9 +146,12 @@ def main(argv=None) -> int:
 
     rows = [
         ("transfer, fast matcher", f"{t_fast:8.3f}", f"{len(transferred)} of {len(lib)} steps matched; best "
-         f"{fast_st['best']:.3f} s, CPU {fast_st['cpu']:.3f} s"),
+         f"{fast_st['best']:.3f} s, CPU {fast_st['cpu']:.3f} s (terrain screen kept)"),
+        ("transfer, fast matcher, new terrain", f"{t_cold:8.3f}",
+         f"screen made each run; best {cold_st['best']:.3f} s, CPU {cold_st['cpu']:.3f} s"),
         ("transfer, reference matcher", f"{t_ref:8.3f}",
-         f"{len(ref_lib)} matched; fast is {t_ref / max(t_fast, 1e-9):.1f} x faster; CPU {ref_st['cpu']:.3f} s"),
+         (f"{len(ref_lib)} matched; fast is {t_ref / max(t_fast, 1e-9):.1f} x faster "
+          f"({t_ref / max(t_cold, 1e-9):.1f} x on a new terrain); CPU {ref_st['cpu']:.3f} s")),
         *ship_rows,
         ("graph (edges by the footstep planner)", f"{r['timings_s']['graph']:8.3f}",
          f"{r['graph']['nodes']} nodes, {r['graph']['edges']} edges, {r['graph']['plans_tried']} plans "

@@ -5,7 +5,9 @@ matched onto a four-board course (about 2.44 m x 0.61 m: the real boards B, C, D
 they are there, else the project's own rocks1, logs1, rocks2, steps1) with candidates at
 1 cm and 5 degrees. Prints wall time (best of --repeat for the fast matcher), CPU time,
 peak traced memory (tracemalloc, a separate run) and the ratio, and checks that both give
-identical matches. `trajlib bench transfer` or `python -m benchmarks.bench_transfer`.
+identical matches; then `fast_best_matches` (what transfer uses: the float32 screen, on a
+new terrain and with its screen kept). `trajlib bench transfer` or
+`python -m benchmarks.bench_transfer`.
 """
 
 from __future__ import annotations
@@ -65,7 +67,8 @@ def main(argv=None) -> int:
 
     from planner import synthetic
     from planner.features import PCABasis
-    from planner.transfer import CandidateSpec, Match, count_candidates, refine, step_features
+    from planner.transfer import (CandidateSpec, Match, clear_screen_cache, count_candidates, fast_best_matches,
+                                  refine, step_features)
 
     hm = _course(args)
     basis = PCABasis.load()
@@ -90,6 +93,13 @@ def main(argv=None) -> int:
         rows.append(("reference", ref[0], ref[1], ref_mem))
     fast1 = _timed(lambda: _run(feats, hm, basis, spec, "fast", 1), 1)
     rows.append(("fast, 1 thread", fast1[0], fast1[1], None))
+    # What transfer uses: the float32 screen, made anew (a new terrain) and then kept.
+    def screened():
+        return fast_best_matches(feats, hm, basis, spec, workers=args.workers)
+    screen_new = _timed(lambda: (clear_screen_cache(), screened())[1], args.repeat)
+    rows.append(("screen, new terrain", screen_new[0], screen_new[1], None))
+    screen_kept = _timed(screened, args.repeat)
+    rows.append(("screen, kept", screen_kept[0], screen_kept[1], None))
     best = fast[2][0]
     matches = [(i, Match(*best[i])) for i in range(len(feats))]
     t_ref = _timed(lambda: refine(matches, feats, hm, basis, spec), 1)
@@ -105,8 +115,11 @@ def main(argv=None) -> int:
         rel = np.max(np.abs(a[:, 3] - b[:, 3]) / np.maximum(np.abs(b[:, 3]), 1e-12))
         print(f"\nidentical matches: {'yes' if same else 'NO'} ({len(a)} steps; largest relative score "
               f"difference {rel:.1e}); speed-up {ref[0] / fast[0]:.1f}x")
-        return 0 if same else 1
-    return 0
+    screen_same = all(np.array_equal(r[2][0][:, :4], fast[2][0][:, :4]) for r in (screen_new, screen_kept))
+    print(f"screen gives the fast matcher's winners and scores bit for bit: {'yes' if screen_same else 'NO'}")
+    if not args.no_reference:
+        return 0 if same and screen_same else 1
+    return 0 if screen_same else 1
 
 
 if __name__ == "__main__":

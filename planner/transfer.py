@@ -25,13 +25,21 @@ Two matchers produce the same candidates and the same projections:
   kernel, evaluated only where candidates are). The per-window mean is one more kernel, so
   the result is exact for any basis, and the mean drops out when the basis is orthogonal
   to the all-ones vector.
+
+`transfer` finds the best matches with `fast_best_matches`: `fast_candidates`' result bit
+for bit, from a float32 screen of every candidate (kept per terrain: it does not depend on
+the library) and float64 only for the few candidates that can win.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import hashlib
 import logging
 import os
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -235,12 +243,13 @@ def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = Candid
     yield from _map_ahead(block, spec.yaws(), workers)
 
 
-def _map_ahead(fn, items, workers: int | None = None) -> Iterator:
+def _map_ahead(fn, items, workers: int | None = None, ahead: int | None = None) -> Iterator:
     """fn(item) for each item, in order, on `workers` threads (default: the cores, at most 4).
 
-    At most `workers` results are ahead of the consumer, so memory stays a few blocks
-    whatever the yaw count; `items` is pulled on the calling thread, so it may itself be
-    such a map (candidates made on one pool, reduced on another).
+    At most `ahead` (default `workers`) results are ahead of the consumer, so memory stays
+    a few blocks whatever the yaw count; `items` is pulled on the calling thread, so it may
+    itself be such a map (candidates made on one pool, reduced on another). With small
+    results, a larger `ahead` keeps every thread busy while the oldest item is still running.
     """
     workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     if workers == 1:
@@ -248,19 +257,23 @@ def _map_ahead(fn, items, workers: int | None = None) -> Iterator:
         return
     items = iter(items)
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        pending = [pool.submit(fn, it) for _, it in zip(range(workers), items)]
+        pending = [pool.submit(fn, it) for _, it in zip(range(max(workers, ahead or 0)), items)]
         while pending:
             done = pending.pop(0).result()
             pending.extend(pool.submit(fn, it) for _, it in zip(range(1), items))
             yield done
 
 
-#: Points per pass of the bilinear sampler and windows per matrix product: small enough
-#: that the temporaries stay in the cache, large enough that NumPy's per-call cost is small.
-SAMPLE_CHUNK = 1 << 14
-#: Kept small also because OpenBLAS runs products this small on the calling thread: larger
-#: ones spawn its own threads, which contend with the matcher's and cost several times the CPU.
-WINDOW_CHUNK = 64
+#: Points per pass of the bilinear sampler: large enough that NumPy's per-call cost is
+#: small, small enough that the temporaries stay near the cache. They live in buffers
+#: (`_Work`) made once per sampling call: as fresh arrays above glibc's 128 KiB mmap
+#: threshold each was an mmap whose page faults made sampling 2.5 x slower.
+SAMPLE_CHUNK = 32_000
+#: Bytes of windows gathered per matrix product (`_window_chunk`): 64 float32 windows or
+#: 32 float64 ones, in the cache and under the mmap threshold.
+WINDOW_BYTES = 120_000
+#: Windows per product in `_project` (16 x 464 float64: 58 KiB).
+PROJECT_CHUNK = 16
 
 
 class _Sampler:
@@ -274,7 +287,8 @@ class _Sampler:
     matcher and of refinement.
     """
 
-    def __init__(self, hm: HeightMap):
+    def __init__(self, hm: HeightMap, offset: float = 0.0):
+        """offset: subtracted from every height (the float32 screen samples z - z0)."""
         x, y = hm.x, hm.y
         self.hm, self.nx, self.ny = hm, x.size, y.size
         self.x0, self.y0 = float(x[0]), float(y[0])
@@ -282,7 +296,7 @@ class _Sampler:
         self.idx, self.idy = 1.0 / dx, 1.0 / dy
         self.regular = bool(np.max(np.abs(x - (x[0] + dx * np.arange(self.nx)))) < 1e-9 * dx
                             and np.max(np.abs(y - (y[0] + dy * np.arange(self.ny)))) < 1e-9 * dy)
-        self.zf = hm.z.ravel()
+        self.zf = hm.z.ravel() - offset if offset else hm.z.ravel()
 
     def __call__(self, X, Y) -> np.ndarray:
         """Heights at world (X, Y) (arrays broadcast)."""
@@ -292,40 +306,45 @@ class _Sampler:
         shape = X.shape
         X, Y = X.ravel(), Y.ravel()
         out = np.empty(X.size)
+        work = _work(min(X.size, SAMPLE_CHUNK))
         for k in range(0, X.size, SAMPLE_CHUNK):
             sl = slice(k, k + SAMPLE_CHUNK)
-            fx = np.subtract(X[sl], self.x0)
+            fx = np.subtract(X[sl], self.x0, out=work.fx[:len(X[sl])])
             fx *= self.idx
-            fy = np.subtract(Y[sl], self.y0)
+            fy = np.subtract(Y[sl], self.y0, out=work.fy[:len(fx)])
             fy *= self.idy
-            self.at(fx, fy, out[sl])
+            self.at(fx, fy, out[sl], work)
         return out.reshape(shape)
 
-    def at(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:
-        """Heights at fractional indices (fx along x, fy along y; overwritten) into `out`."""
+    def at(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray, work: _Work | None = None) -> None:
+        """Heights at fractional indices (fx along x, fy along y; overwritten) into `out`;
+        `work`: buffers for the temporaries (`_work`), at least fx.size long."""
         nx, ny, zf = self.nx, self.ny, self.zf
+        ix, k, lo, hi, up = (work or _work(fx.size)).views(fx.shape)
         # Clamped to the map like `height` (np.maximum / np.minimum: np.clip's wrapper
         # costs more than the arithmetic on a chunk).
         np.maximum(fx, 0.0, out=fx)
         np.minimum(fx, nx - 1, out=fx)
         np.maximum(fy, 0.0, out=fy)
         np.minimum(fy, ny - 1, out=fy)
-        ix = np.minimum(fx.astype(np.intp), nx - 2)
-        k = np.minimum(fy.astype(np.intp), ny - 2)
+        np.copyto(ix, fx, casting="unsafe")          # = astype(np.intp): truncation
+        np.minimum(ix, nx - 2, out=ix)
+        np.copyto(k, fy, casting="unsafe")
+        np.minimum(k, ny - 2, out=k)
         fx -= ix
         fy -= k
         k *= nx
         k += ix
-        lo = zf[k]
+        np.take(zf, k, mode="clip", out=lo)          # k is in bounds: clip changes nothing
         k += 1
-        hi = zf[k]
+        np.take(zf, k, mode="clip", out=hi)
         hi -= lo
         hi *= fx
         lo += hi
         k += nx
-        up = zf[k]
+        np.take(zf, k, mode="clip", out=up)
         k -= 1
-        hi = zf[k]
+        np.take(zf, k, mode="clip", out=hi)
         up -= hi
         up *= fx
         up += hi
@@ -333,7 +352,7 @@ class _Sampler:
         up *= fy
         np.add(up, lo, out=out)
 
-    def at_inside(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:
+    def at_inside(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray, work: _Work | None = None) -> None:
         """`at` without the clamps, for the rotated grids: a third fewer passes.
 
         Where 0 <= fx < nx - 1 and 0 <= fy < ny - 1 this is `at`'s arithmetic, bit for bit;
@@ -343,20 +362,21 @@ class _Sampler:
         `_rotated_grid`); take(mode="clip") keeps every index in bounds.
         """
         nx, zf = self.nx, self.zf
-        ix = fx.astype(np.intp)
-        k = fy.astype(np.intp)
+        ix, k, lo, hi, up = (work or _work(fx.size)).views(fx.shape)
+        np.copyto(ix, fx, casting="unsafe")          # = astype(np.intp): truncation
+        np.copyto(k, fy, casting="unsafe")
         fx -= ix
         fy -= k
         k *= nx
         k += ix
-        lo = np.take(zf, k, mode="clip")
+        np.take(zf, k, mode="clip", out=lo)
         k += 1
-        hi = np.take(zf, k, mode="clip")
+        np.take(zf, k, mode="clip", out=hi)
         hi -= lo
         hi *= fx
         lo += hi
         k += nx
-        up = np.take(zf, k, mode="clip")
+        np.take(zf, k, mode="clip", out=up)
         k -= 1
         np.take(zf, k, mode="clip", out=hi)
         up -= hi
@@ -367,25 +387,108 @@ class _Sampler:
         np.add(up, lo, out=out)
 
 
+@dataclass
+class _Work:
+    """Buffers for a sampling pass (`_Sampler.at`): allocated once per call of the matcher's
+    samplers rather than once per chunk, so that chunks can be large without each
+    temporary being a fresh mmap (glibc's threshold is 128 KiB) and its page faults."""
+
+    ix: np.ndarray
+    k: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    up: np.ndarray
+    fx: np.ndarray          # for the callers' fractional indices
+    fy: np.ndarray
+
+    def views(self, shape):
+        n = int(np.prod(shape))
+        return tuple(a[:n].reshape(shape) for a in (self.ix, self.k, self.lo, self.hi, self.up))
+
+
+def _work(n: int) -> _Work:
+    return _Work(np.empty(n, np.intp), np.empty(n, np.intp), *(np.empty(n) for _ in range(5)))
+
+
 def _project(basis: PCABasis, w: np.ndarray) -> np.ndarray:
-    """basis.project(w) in products of at most BLAS_MNK multiply-adds (see there): one product
-    of hundreds of windows goes to OpenBLAS's threads and costs ten times the time on a busy
-    machine. Other kernels round differently: results agree with `project` to ~1e-17."""
+    """basis.project(w) in small products (of PROJECT_CHUNK windows: the centred copy stays
+    in the cache and under glibc's mmap threshold). Other kernels round differently:
+    results agree with `project` to ~1e-17."""
     w = w.reshape(-1, w.shape[-1])
     if w.shape[-1] != basis.components.shape[1]:
         return basis.project(w)             # its error message
     out = np.empty((len(w), basis.k))
     CT = np.ascontiguousarray(basis.components.T)
-    ch = max(8, BLAS_MNK // CT.size)
+    ch = PROJECT_CHUNK
     for k in range(0, len(w), ch):
         np.matmul(w[k:k + ch] - basis.mean, CT, out=out[k:k + ch])
     return out
 
 
-#: Multiply-adds per product in `_products` and `_project`: below about 1e6, OpenBLAS
-#: (this build) runs a product in its small-matrix kernel on the calling thread; above,
-#: it spawns its own threads, which on a shared two-core machine cost several times the
-#: CPU of the calling thread alone (4 x measured on the (steps x candidates) products).
+#: one_blas_thread's nesting depth and the thread counts it restores; the OpenBLAS found.
+_BLAS_LOCK = threading.Lock()
+_BLAS_STATE: dict = {"depth": 0, "saved": []}
+_BLAS_LIBS: list | None = None
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """Run the block with OpenBLAS on the calling thread only (nests; other BLAS: no effect).
+
+    The matcher's products are small and already spread over its own threads; OpenBLAS
+    still hands even 100 000 multiply-adds to its threads, which then spin waiting for
+    more: on the shared two-core machine that doubled the transfer's CPU time and, with
+    the matcher's threads fighting them, its wall time (measured: 1.4 s of CPU against
+    0.8 s with one BLAS thread, same results).
+    """
+    libs = _openblas_libs()
+    with _BLAS_LOCK:
+        if _BLAS_STATE["depth"] == 0:
+            _BLAS_STATE["saved"] = [(lib_set, lib_get()) for lib_get, lib_set in libs]
+            for lib_set, _ in _BLAS_STATE["saved"]:
+                lib_set(1)
+        _BLAS_STATE["depth"] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            _BLAS_STATE["depth"] -= 1
+            if _BLAS_STATE["depth"] == 0:
+                for lib_set, n in _BLAS_STATE["saved"]:
+                    lib_set(n)
+
+
+def _openblas_libs() -> list:
+    """(get, set) thread-count functions of every OpenBLAS loaded in this process (numpy's,
+    scipy's), found by name in /proc/self/maps; empty where there is none or no /proc."""
+    global _BLAS_LIBS
+    if _BLAS_LIBS is None:
+        found = []
+        try:
+            with open("/proc/self/maps") as f:
+                paths = sorted({ln.split()[-1] for ln in f if "openblas" in ln.lower() and ".so" in ln})
+        except OSError:
+            paths = []
+        names = [(f"{p}_get_num_threads{x}", f"{p}_set_num_threads{x}")
+                 for p in ("scipy_openblas", "openblas") for x in ("64_", "")]
+        for path in paths:
+            try:
+                lib = ctypes.CDLL(path)
+            except OSError:
+                continue
+            for get_name, set_name in names:
+                if hasattr(lib, get_name) and hasattr(lib, set_name):
+                    get, put = getattr(lib, get_name), getattr(lib, set_name)
+                    get.restype, put.argtypes = ctypes.c_int, [ctypes.c_int]
+                    found.append((get, put))
+                    break
+        _BLAS_LIBS = found
+    return _BLAS_LIBS
+
+
+#: Multiply-adds per product in `_products` and `_project`: products this small keep their
+#: operands in the cache. (They were meant to stay below OpenBLAS's threading threshold
+#: too, but this build threads far smaller ones: `one_blas_thread` sees to that.)
 BLAS_MNK = 900_000
 
 
@@ -394,23 +497,50 @@ def _products(A: np.ndarray, P: np.ndarray) -> np.ndarray:
     (see there), both operands C-ordered (the layout OpenBLAS's small kernels take)."""
     out = np.empty((len(A), len(P)), dtype=np.result_type(A, P))
     AT = np.ascontiguousarray(A.T)
-    ch = max(8, BLAS_MNK // max(A.size, 1))
+    ch = max(1, BLAS_MNK // max(A.size, 1) // ROW_PAD) * ROW_PAD
     buf = np.empty((min(ch, len(P)), len(A)), dtype=out.dtype)
     for k in range(0, len(P), ch):
         part = P[k:k + ch]
-        np.matmul(part, AT, out=buf[:len(part)])
+        _rows_product(part, AT, buf[:len(part)])
         out[:, k:k + len(part)] = buf[:len(part)].T
     return out
 
 
 def _windows(sampler, x, y, yaw, grid: FeatureGrid):
-    """`raw_window` through `sampler`: heights (*frames, ny * nx) of the windows at (x, y, yaw)."""
-    X, Y = window_points(x, y, yaw, grid)
-    return sampler(X, Y).reshape(*X.shape[:-2], grid.size)
+    """`raw_window` through `sampler`: heights (*frames, ny * nx) of the windows at (x, y, yaw).
+
+    Frames go SAMPLE_CHUNK points at a time, from their sample points to their heights, so
+    that no full-size temporary leaves the cache; each point gets `window_points`' and
+    `_Sampler`'s arithmetic, bit for bit (cos and sin over all frames at once, as there).
+    """
+    x, y, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (x, y, yaw)))
+    shape = x.shape
+    if not sampler.regular:
+        X, Y = window_points(x, y, yaw, grid)
+        return sampler(X, Y).reshape(*shape, grid.size)
+    x, y = x.ravel(), y.ravel()
+    c, s = np.cos(yaw).ravel(), np.sin(yaw).ravel()
+    u, v = grid.u[None, :], grid.v[:, None]
+    out = np.empty((x.size, grid.size))
+    step = max(1, SAMPLE_CHUNK // grid.size)
+    work = _work(min(x.size, step) * grid.size)
+    for k in range(0, x.size, step):
+        sl = slice(k, k + step)
+        cc, ss = c[sl, None, None], s[sl, None, None]
+        m = len(cc) * grid.size
+        fx = np.subtract(x[sl, None, None] + cc * u, ss * v, out=work.fx[:m].reshape(-1, grid.ny, grid.nx))
+        fx -= sampler.x0
+        fx *= sampler.idx
+        fy = np.add(y[sl, None, None] + ss * u, cc * v, out=work.fy[:m].reshape(fx.shape))
+        fy -= sampler.y0
+        fy *= sampler.idy
+        sampler.at(fx, fy, out[sl].reshape(fx.shape), work)
+    return out.reshape(*shape, grid.size)
 
 
-def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1):
-    """Z[ky - ky0, kx - kx0]: the map sampled at centre + R(yaw) (kx, ky) g where on the map.
+def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64):
+    """Z[ky - ky0, kx - kx0]: the map sampled at centre + R(yaw) (kx, ky) g where on the map
+    (computed in float64, stored as `dtype`).
 
     Rows are sampled in bands of about SAMPLE_CHUNK points, each over the smallest range
     of kx holding the on-map points of all its rows (a few points beyond the map get the
@@ -432,26 +562,40 @@ def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1):
         lo = np.maximum(lo, np.minimum(e1, e2))
         hi = np.minimum(hi, np.maximum(e1, e2))
     lo, hi = np.ceil(lo - 1e-9).astype(np.intp), np.floor(hi + 1e-9).astype(np.intp)
-    Z = np.zeros((len(ky), kx1 - kx0 + 1))
+    Z = np.zeros((len(ky), kx1 - kx0 + 1), dtype)
     width = max(int(np.max(hi - lo + 1, initial=1)), 1)
     band = max(1, SAMPLE_CHUNK // width)
+    work = _work(band * (kx1 - kx0 + 1))
     for r0 in range(0, len(ky), band):
         r1 = min(r0 + band, len(ky))
         on = hi[r0:r1] >= lo[r0:r1]
         if not on.any():
             continue
         t0, t1 = int(lo[r0:r1][on].min()), int(hi[r0:r1][on].max())
-        xi = np.arange(t0, t1 + 1) * g
-        er = eta[r0:r1, None]
-        out = Z[r0:r1, t0 - kx0:t1 - kx0 + 1]
-        if sampler.regular:
-            # Fractional map indices are affine in (kx, ky): one pass each.
-            fx = (xc - sampler.x0 + c * xi) * sampler.idx + (-s * sampler.idx) * er
-            fy = (yc - sampler.y0 + s * xi) * sampler.idy + (c * sampler.idy) * er
-            sampler.at_inside(fx, fy, out)
-        else:
-            out[...] = sampler(xc + c * xi - s * er, yc + s * xi + c * er)
+        _grid_heights(hm, sampler, yaw, g, np.arange(t0, t1 + 1), ky[r0:r1, None],
+                      Z[r0:r1, t0 - kx0:t1 - kx0 + 1], work)
     return Z
+
+
+def _grid_heights(hm, sampler, yaw, g, kx, ky, out, work: _Work | None = None) -> None:
+    """Heights at the grid points centre + R(yaw) (kx, ky) g (integer arrays broadcasting to
+    out's shape) into `out`: elementwise arithmetic, so a point gets the same value whatever
+    the call (a band of `_rotated_grid` or the windows of `_TerrainScreen.products`)."""
+    xmin, xmax, ymin, ymax = hm.extent
+    xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
+    c, s = np.cos(yaw), np.sin(yaw)
+    xi, eta = kx * g, ky * g
+    if sampler.regular:
+        # Fractional map indices are affine in (kx, ky): one pass each (the xi term is added
+        # to the eta term: the same sum either way round).
+        work = work or _work(out.size)
+        fx = np.multiply(eta, -s * sampler.idx, out=work.fx[:out.size].reshape(out.shape))
+        fx += (xc - sampler.x0 + c * xi) * sampler.idx
+        fy = np.multiply(eta, c * sampler.idy, out=work.fy[:out.size].reshape(out.shape))
+        fy += (yc - sampler.y0 + s * xi) * sampler.idy
+        sampler.at_inside(fx, fy, out, work)
+    else:
+        out[...] = sampler(xc + c * xi - s * eta, yc + s * xi + c * eta)
 
 
 def _lattice_products(hm, sampler, spec, yaw, a, b, sub, grid, kernels):
@@ -459,7 +603,7 @@ def _lattice_products(hm, sampler, spec, yaw, a, b, sub, grid, kernels):
 
     The map is resampled once at g along yaw: the grid point (kx, ky) is at centre +
     R(yaw) (kx, ky) g, and candidate (a, b) takes the points (a m + i q - ox, b m + j q - oy),
-    a strided sub-array. Windows are copied out WINDOW_CHUNK at a time and multiplied
+    a strided sub-array. Windows are copied out `_window_chunk` at a time and multiplied
     while they are in the cache.
     """
     _, view, rows, cols = _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
@@ -478,72 +622,197 @@ SCREEN_REL = 1e-5
 SCREEN_MAX_FRACTION = 0.25
 
 
+@one_blas_thread()
 def fast_best_matches(feats: Sequence[StepFeature], hm: HeightMap, basis: PCABasis,
                       spec: CandidateSpec = CandidateSpec(), progress: Callable[[int], None] | None = None,
                       workers: int | None = None, stats: dict | None = None):
     """`best_matches(feats, fast_candidates(hm, basis, spec))`, the same result, faster.
 
-    Per yaw, the rotated grid is sampled in float64 as in `fast_candidates`; the windows'
-    projections and the (steps x candidates) distances are first computed in float32 (half
-    the memory traffic and twice the products' speed). With e a bound on |D32 - D| per step
-    (SCREEN_REL), every candidate whose float64 distance is within the tie tolerance of the
-    block's minimum has D32 <= min D32 + 2 e + tolerance: those (a few per step on rough
-    ground) are recomputed in float64 from the same float64 grid as `fast_candidates`, and
-    `_block_best`'s own rule is applied to them, so each block's best per step is
-    `_block_best`'s and the merge is `best_matches`'s. Blocks whose shortlist is large
-    (flat ground) or whose recomputed distances disagree with the float32 ones by more
-    than e / 4 are done wholly in float64. `stats`, a dict, gets the counts of screened and
-    fallback blocks and of recomputed candidates.
+    Per yaw, the map less its mid height is resampled onto the rotated grid as in
+    `fast_candidates` and kept in float32; the windows' projections and the (steps x
+    candidates) distances are computed in float32 (half the memory traffic and twice the
+    products' speed). With e a bound on |D32 - D| per step
+    (SCREEN_REL), every candidate whose float64 distance is within the tie tolerance of its
+    block's minimum has D32 <= min D32 + 2 e + tolerance: that shortlist (a few per step
+    and block on rough ground) holds the block's best per step as `_block_best` finds it,
+    and each block gives bounds min D32 -+ e on that best. Only where a block's lower bound
+    comes within the tie tolerance of the best upper bound of all blocks (usually one or two
+    blocks per step) is its best found exactly: its shortlist recomputed in float64 at the
+    same grid points as `fast_candidates`, with `_block_best`'s rule. The others cannot
+    change `best_matches`' merge (see `_resolve`), which is then applied as is. Blocks whose
+    shortlist is large (flat ground) or whose recomputed distances disagree with the
+    float32 ones by more than e / 4 are done wholly in float64.
+
+    The float32 projections do not depend on the library: they are kept per terrain
+    (`_terrain_screen`), and a later call on the same terrain, basis and spec starts from
+    them. `stats`, a dict, gets the counts of screened, fallback and cached blocks and of
+    recomputed candidates.
     """
     grid = basis.grid
     check_map(hm, grid)
     sub = _commensurate(spec.xy_step, grid)
     if sub is None or len(feats) == 0:
         return best_matches(feats, fast_candidates(hm, basis, spec, workers), progress, workers)
-    n = grid.size
-    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
-    c_ones = basis.components.sum(axis=1)
-    c_mu = basis.components @ basis.mean
     seen = _seen(feats)
-    z0 = 0.5 * (float(np.min(hm.z)) + float(np.max(hm.z)))
-    zr = 0.5 * (float(np.max(hm.z)) - float(np.min(hm.z)))
-    f32 = dict(S_2T=np.ascontiguousarray(seen.S_2.T, dtype=np.float32), kernels=kernels.astype(np.float32),
-               c_ones=c_ones.astype(np.float32), c_mu=c_mu.astype(np.float32))
-    sampler = _Sampler(hm)
-    st = {"blocks": 0, "screened": 0, "fallback": 0, "recomputed": 0, "candidates": 0}
+    S_2T = np.ascontiguousarray(seen.S_2.T, dtype=np.float32)
+    screen = _terrain_screen(hm, basis, spec, sub)
+    st = {"blocks": 0, "screened": 0, "fallback": 0, "recomputed": 0, "candidates": 0, "cached": 0}
 
     def one(yaw):
-        a, b, x, y = lattice(hm, spec, yaw, grid)
-        if len(a) == 0:
-            return 0, None, {}
-        Z, view, rows, cols = _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
-        Z32 = np.empty(Z.shape, np.float32)
-        np.subtract(Z, z0, out=Z32, casting="same_kind")
-        row, info = _screened_best(seen, f32, view, _window_view(Z32, sub[0], grid), rows, cols, x, y, float(yaw), kernels, c_ones,
-                                   c_mu, zr, n)
-        return len(a), row, info
+        blk, made = screen.block(yaw)
+        return (None, made) if blk is None else (_screen_block(seen, S_2T, screen, blk), made)
 
-    def rows():
-        for n_, row, info in _map_ahead(one, spec.yaws(), workers):
-            for k, v in info.items():
-                st[k] += v
-            yield n_, row
-
-    out = _merge(len(feats), rows(), progress)
+    blocks = []
+    # A screened block is small (its shortlist): all yaws may be in flight at once.
+    yaws = spec.yaws()
+    for bi, (sb, made) in enumerate(_map_ahead(one, yaws, workers, ahead=len(yaws))):
+        blocks.append(sb)
+        st["cached"] += int(sb is not None and not made)
+        if progress:
+            progress(bi)
+    rows = _resolve(seen, screen, blocks)
+    for sb in blocks:
+        if sb is not None:
+            st["blocks"] += 1
+            st["candidates"] += len(sb.blk.x)
+            st["recomputed"] += sb.recomputed
+            st["fallback" if sb.full else "screened"] += 1
+    out = _merge(len(feats), rows)
     if stats is not None:
         stats.update(st)
     return out
 
 
-def _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid):
-    """The float64 grid of the candidates at `yaw` and its window view: (Z, view, rows, cols),
+@dataclass
+class _ScreenBlock:
+    """The candidates of one yaw as the screen sees them: centres, their place on the rotated
+    grid (window i starts at grid point (kx0 + cols[i], ky0 + rows[i])) and the float32
+    projections P32 of their windows with |P32|^2."""
+
+    yaw: float
+    x: np.ndarray
+    y: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    kx0: int
+    ky0: int
+    P32: np.ndarray
+    p2: np.ndarray
+
+
+class _TerrainScreen:
+    """What `fast_best_matches` keeps of one terrain, basis and candidate spec: the kernels,
+    the map's mid height and half range, and per yaw its `_ScreenBlock` once made."""
+
+    def __init__(self, hm: HeightMap, basis: PCABasis, spec: CandidateSpec, sub):
+        self.hm, self.spec, self.sub, self.grid = hm, spec, sub, basis.grid
+        n = self.grid.size
+        # Kernels: the basis vectors and the mean; the projection of a raw window w is
+        # C w - (C 1) mean(w) - C mu, exact whatever the basis.
+        self.kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
+        self.c_ones = basis.components.sum(axis=1)
+        self.c_mu = basis.components @ basis.mean
+        self.k32, self.c_ones32, self.c_mu32 = (a.astype(np.float32) for a in (self.kernels, self.c_ones, self.c_mu))
+        self.z0 = 0.5 * (float(np.min(hm.z)) + float(np.max(hm.z)))
+        self.zr = 0.5 * (float(np.max(hm.z)) - float(np.min(hm.z)))
+        self.sampler = _Sampler(hm)
+        # The screen's grid is of z - z0: z0 changes no projection (the window mean is
+        # removed) and keeps the float32 heights within zr of zero.
+        self.sampler32 = _Sampler(hm, offset=self.z0)
+        self.blocks: dict = {}
+
+    def block(self, yaw):
+        """(the `_ScreenBlock` of `yaw` or None when it has no candidate, whether it was
+        made by this call)."""
+        key = float(yaw)
+        if key in self.blocks:
+            return self.blocks[key], False
+        grid, hm = self.grid, self.hm
+        a, b, x, y = lattice(hm, self.spec, yaw, grid)
+        if len(a) == 0:
+            self.blocks[key] = None
+            return None, True
+        _, view32, rows, cols = _lattice_view(hm, self.sampler32, self.spec, yaw, a, b, self.sub, grid, np.float32)
+        out32 = _window_products(view32, rows, cols, self.k32, grid.size)
+        P32 = out32[:, :-1]
+        P32 -= out32[:, -1:] * self.c_ones32
+        P32 -= self.c_mu32
+        q, m = self.sub
+        kx0, ky0 = int(a.min()) * m - q * (grid.nx - 1) // 2, int(b.min()) * m - q * (grid.ny - 1) // 2
+        blk = _ScreenBlock(key, x, y, rows, cols, kx0, ky0, P32, np.einsum("ij,ij->i", P32, P32))
+        self.blocks[key] = blk
+        return blk, True
+
+    def products(self, blk: _ScreenBlock, u: np.ndarray) -> np.ndarray:
+        """Float64 raw windows of candidates u times the kernels, as `fast_candidates` has them:
+        sampled at the same grid points, with the same arithmetic."""
+        grid, n = self.grid, self.grid.size
+        q = self.sub[0]
+        out = np.empty((len(u), self.kernels.shape[1]))
+        ii, jj = q * np.arange(grid.nx), q * np.arange(grid.ny)[:, None]
+        ch = _window_chunk(n, np.float64)
+        work = _work(min(ch, len(u)) * n)
+        for k in range(0, len(u), ch):
+            uc = u[k:k + ch]
+            kx = (blk.kx0 + blk.cols[uc])[:, None, None] + ii
+            ky = (blk.ky0 + blk.rows[uc])[:, None, None] + jj
+            w = np.empty((len(uc), grid.ny, grid.nx))
+            _grid_heights(self.hm, self.sampler, blk.yaw, grid.spacing / q, kx, ky, w, work)
+            _rows_product(w.reshape(-1, n), self.kernels, out[k:k + len(uc)])
+        return out
+
+    def full(self, blk: _ScreenBlock) -> CandidateBlock:
+        """The block in float64 as `fast_candidates` makes it (all its candidates)."""
+        a, b, _, _ = lattice(self.hm, self.spec, blk.yaw, self.grid)
+        view = _lattice_view(self.hm, self.sampler, self.spec, blk.yaw, a, b, self.sub, self.grid)[1]
+        out = _window_products(view, blk.rows, blk.cols, self.kernels, self.grid.size)
+        mean = out[:, -1]
+        proj = out[:, :-1] - mean[:, None] * self.c_ones - self.c_mu
+        return CandidateBlock(blk.yaw, blk.rows, blk.cols, blk.x, blk.y, mean, proj)
+
+
+#: The kept screens, most recent last: (key, screen), the key as `_terrain_screen` makes it.
+#: A screen holds about 30 MB for a four-board course (its projections and the map less z0).
+_SCREENS: list = []
+_SCREENS_KEEP = 2
+_SCREENS_LOCK = threading.Lock()
+
+
+def _terrain_screen(hm: HeightMap, basis: PCABasis, spec: CandidateSpec, sub) -> _TerrainScreen:
+    """The kept screen of this terrain object, basis and spec, or a new (empty) one.
+
+    The terrain is known by identity and, against a map changed in place, by its shape,
+    extent and the sum of its heights; the basis by a hash of its arrays."""
+    z = hm.z
+    key = (z.shape, float(np.add.reduce(z, axis=None)), hm.extent,
+           hashlib.sha1(np.ascontiguousarray(basis.components).tobytes()
+                        + np.ascontiguousarray(basis.mean).tobytes()).hexdigest(), basis.grid, spec)
+    with _SCREENS_LOCK:
+        for i, (k, scr) in enumerate(_SCREENS):
+            if scr.hm is hm and k == key:
+                _SCREENS.append(_SCREENS.pop(i))
+                return scr
+        scr = _TerrainScreen(hm, basis, spec, sub)
+        _SCREENS.append((key, scr))
+        del _SCREENS[:-_SCREENS_KEEP]
+        return scr
+
+
+def clear_screen_cache() -> None:
+    """Forget the kept screens (`fast_best_matches`): the next call on any terrain starts cold."""
+    with _SCREENS_LOCK:
+        _SCREENS.clear()
+
+
+def _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid, dtype=np.float64):
+    """The grid of the candidates at `yaw` and its window view: (Z, view, rows, cols),
     candidate i's raw window being view[rows[i], cols[i]] (ny, nx), a strided sub-array of Z."""
     q, m = sub
     g = grid.spacing / q
     ox, oy = q * (grid.nx - 1) // 2, q * (grid.ny - 1) // 2
     a0, b0 = int(a.min()), int(b.min())
     Z = _rotated_grid(hm, sampler, yaw, g, a0 * m - ox, int(a.max()) * m + ox,
-                      b0 * m - oy, int(b.max()) * m + oy)
+                      b0 * m - oy, int(b.max()) * m + oy, dtype)
     return Z, _window_view(Z, q, grid), (b - b0) * m, (a - a0) * m
 
 
@@ -551,61 +820,165 @@ def _window_view(Z, q, grid):
     return sliding_window_view(Z, ((grid.ny - 1) * q + 1, (grid.nx - 1) * q + 1))[:, :, ::q, ::q]
 
 
+def _window_chunk(size: int, dtype) -> int:
+    """Windows per product: WINDOW_BYTES of them, a multiple of ROW_PAD."""
+    return max(1, WINDOW_BYTES // (size * np.dtype(dtype).itemsize) // ROW_PAD) * ROW_PAD
+
+
 def _window_products(view, rows, cols, kernels, size):
-    """Raw windows view[rows[i], cols[i]] times `kernels`, WINDOW_CHUNK windows at a time."""
+    """Raw windows view[rows[i], cols[i]] times `kernels`, `_window_chunk` windows at a time."""
     out = np.empty((len(rows), kernels.shape[1]), dtype=kernels.dtype)
-    for k in range(0, len(rows), WINDOW_CHUNK):
-        sl = slice(k, k + WINDOW_CHUNK)
-        np.matmul(view[rows[sl], cols[sl]].reshape(-1, size), kernels, out=out[sl])
+    ch = _window_chunk(size, kernels.dtype)
+    for k in range(0, len(rows), ch):
+        sl = slice(k, k + ch)
+        _rows_product(view[rows[sl], cols[sl]].reshape(-1, size), kernels, out[sl])
     return out
 
 
-def _screened_best(seen, f32, view, view32, rows, cols, x, y, yaw, kernels, c_ones, c_mu, zr, n):
-    """One block of `fast_best_matches`: ((x, y, yaw, dk, mean, tk) per step, counts).
+#: OpenBLAS multiplies the lone last row of a product with an odd number of rows in
+#: another kernel, which rounds differently; padded to a multiple of this, every row of
+#: A @ B comes out the same whatever the other rows (checked in tests/test_transfer_blas.py).
+#: That is what lets the screen recompute a few candidates and get `fast_candidates`' bits.
+ROW_PAD = 16
 
-    view32: the windows of the float32 grid Z - z0 (z0 changes no projection: the window
-    mean is removed) with the heights within zr of z0; view: the float64 windows."""
-    out32 = _window_products(view32, rows, cols, f32["kernels"], n)
-    P32 = out32[:, :-1]
-    P32 -= out32[:, -1:] * f32["c_ones"]
-    P32 -= f32["c_mu"]
+
+def _rows_product(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out = A @ B, each row of it independent of the other rows of A (see ROW_PAD)."""
+    m = len(A)
+    if m % ROW_PAD == 0:
+        np.matmul(A, B, out=out)
+        return
+    padded = np.zeros((m + ROW_PAD - m % ROW_PAD, A.shape[1]), dtype=A.dtype)
+    padded[:m] = A
+    out[...] = (padded @ B)[:m]
+
+
+@dataclass
+class _Screened:
+    """One block after the float32 pass: per step, bounds lb <= dk <= ub on its best score
+    and the shortlist holding that best; then, where needed, the best itself."""
+
+    blk: _ScreenBlock
+    u: np.ndarray               # shortlisted candidates
+    M: np.ndarray               # (len(u), steps): candidate shortlisted for the step
+    D32: np.ndarray             # (len(u), steps) float32 |p|^2 - 2 s.p
+    e: np.ndarray               # (steps,) bound on |D32 - D|
+    lb: np.ndarray
+    ub: np.ndarray
+    c: np.ndarray               # per step once known: best candidate, dk, tie metric, mean
+    dk: np.ndarray
+    tk: np.ndarray
+    mean: np.ndarray
+    known: np.ndarray           # (steps,) bool
+    full: bool = False          # done wholly in float64
+    recomputed: int = 0         # candidates recomputed in float64
+
+
+def _screen_block(seen, S_2T, screen: _TerrainScreen, blk: _ScreenBlock) -> _Screened:
+    """The float32 pass over one block (S_2T: -2 S.T in float32): distances, bounds and
+    shortlist; the block wholly in float64 when the shortlist is large."""
+    P32, p2, n, x = blk.P32, blk.p2, screen.grid.size, blk.x
+    ns = len(seen.S2)
     # Distances transposed, (candidates x steps): row-ordered products, no transposed copy.
-    ST = f32["S_2T"]
-    DT = np.empty((len(P32), ST.shape[1]), np.float32)
-    ch = max(8, BLAS_MNK // max(ST.size, 1))
+    DT = np.empty((len(P32), ns), np.float32)
+    ch = max(8, BLAS_MNK // max(S_2T.size, 1))
     for k in range(0, len(P32), ch):
-        np.matmul(P32[k:k + ch], ST, out=DT[k:k + ch])
-    p2 = np.einsum("ij,ij->i", P32, P32)
+        np.matmul(P32[k:k + ch], S_2T, out=DT[k:k + ch])
     DT += p2[:, None]
     # The error bound per step, and the shortlist.
-    scale = (np.sqrt(seen.S2) + np.sqrt(float(p2.max()) * (1 + 1e-3))) ** 2 + n * zr * zr
+    scale = (np.sqrt(seen.S2) + np.sqrt(float(p2.max()) * (1 + 1e-3))) ** 2 + n * screen.zr ** 2
     e = SCREEN_REL * scale
     dmin32 = DT.min(axis=0).astype(float)
     tol = TIE_ABS + TIE_REL * np.maximum(dmin32 + e + seen.S2, 0.0)
     lim32 = (dmin32 + 2 * e + tol) * (1 + 1e-6) + 1e-30
     MT = DT <= lim32.astype(np.float32)[None, :]
     u = np.flatnonzero(MT.any(axis=1))
-    info = {"blocks": 1, "candidates": len(rows)}
-    if len(u) <= SCREEN_MAX_FRACTION * len(rows):
-        out = _window_products(view, rows[u], cols[u], kernels, n)
-        mean = out[:, -1]
-        proj = out[:, :-1] - mean[:, None] * c_ones - c_mu
-        D = _products(seen.S_2, proj)
-        D += np.einsum("ij,ij->i", proj, proj)[None, :]
-        Mu = MT[u].T
-        err = np.abs(DT[u].T.astype(float) - D)
-        if np.all(err[Mu] <= (e[:, None] / 4 * np.ones_like(D))[Mu]):
-            D[~Mu] = np.inf
-            c, dk, tk = _reduce_best(seen, D, x[u], y[u], yaw)
-            info.update(screened=1, recomputed=len(u))
-            return (x[u][c], y[u][c], yaw, dk, mean[c], tk), info
-    # float64, as fast_candidates and _block_best.
-    out = _window_products(view, rows, cols, kernels, n)
+    none = np.zeros(ns, bool)
+    sb = _Screened(blk, u, MT[u], DT[u], e, np.maximum(dmin32 + seen.S2 - e, 0.0),
+                   np.maximum(dmin32 + seen.S2 + e, 0.0), np.zeros(ns, np.intp), np.full(ns, np.inf),
+                   np.full(ns, np.inf), np.zeros(ns), none)
+    if len(u) > SCREEN_MAX_FRACTION * len(x):
+        _full_best(seen, screen, sb)
+    return sb
+
+
+def _full_best(seen, screen: _TerrainScreen, sb: _Screened) -> None:
+    """sb's best for every step in float64, as `fast_candidates` and `_block_best` have it."""
+    full = screen.full(sb.blk)
+    sb.c, sb.dk, sb.tk = _block_best(seen, full)
+    sb.mean = full.mean[sb.c]
+    sb.lb = sb.ub = sb.dk
+    sb.known = np.ones(len(sb.dk), bool)
+    sb.full, sb.recomputed = True, len(sb.blk.x)
+
+
+def _exact_best(seen, screen: _TerrainScreen, sb: _Screened, steps: np.ndarray) -> None:
+    """sb's best for the `steps` (bool) from their shortlists recomputed in float64; the
+    whole block in float64 when a recomputed distance is off its float32 one by more than
+    e / 4 (the bound would not hold)."""
+    sel = sb.M[:, steps].any(axis=1)
+    u = sb.u[sel]
+    out = screen.products(sb.blk, u)
+    sb.recomputed += len(u)
     mean = out[:, -1]
-    proj = out[:, :-1] - mean[:, None] * c_ones - c_mu
-    c, dk, tk = _block_best(seen, CandidateBlock(yaw, rows, cols, x, y, mean, proj))
-    info.update(fallback=1, recomputed=len(rows))
-    return (x[c], y[c], yaw, dk, mean[c], tk), info
+    proj = out[:, :-1] - mean[:, None] * screen.c_ones - screen.c_mu
+    # All steps (the products' rounding must not depend on which), then the rows wanted.
+    D = _products(seen.S_2, proj)
+    D += np.einsum("ij,ij->i", proj, proj)[None, :]
+    r = np.flatnonzero(steps)
+    D, Mu = D[r], sb.M[sel][:, r].T
+    err = np.abs(sb.D32[sel][:, r].T.astype(float) - D)
+    if not np.all(err[Mu] <= (sb.e[r, None] / 4 * np.ones_like(D))[Mu]):
+        _full_best(seen, screen, sb)
+        return
+    D[~Mu] = np.inf
+    sub = _Seen(seen.S_2[r], seen.S2[r], seen.fx[r], seen.fy[r], seen.fyaw[r])
+    c, dk, tk = _reduce_best(sub, D, sb.blk.x[u], sb.blk.y[u], sb.blk.yaw)
+    sb.c[r], sb.dk[r], sb.tk[r], sb.mean[r] = u[c], dk, tk, mean[c]
+    sb.known[r] = True
+
+
+def _resolve(seen, screen: _TerrainScreen, blocks: list) -> list:
+    """The rows of `_merge` (per block: count, (x, y, yaw, dk, mean, tk) per step) that give
+    `best_matches`' result, with exact bests only where they can matter.
+
+    For a step, let K be the blocks whose best dk is made exact for it (`want`), m the
+    largest of those dk and W = TIE_ABS + TIE_REL (m + 1), at least the merge's tie
+    tolerance at any score up to m + 2 W. If every other block's lower bound is above
+    m + 2 W, leaving those out (dk = tk = inf) changes nothing: in the merge a state from K
+    is never replaced by one of them (not better, not tied: they are more than the
+    tolerance above it), and the first of K replaces any state of theirs (better by more
+    than the tolerance), as it replaces the empty start; from there on the merge of all
+    blocks and the merge of K go through the same states. K starts with the blocks whose
+    lower bound is within 2 W of the best upper bound (the block holding the best is one)
+    and grows until that holds.
+    """
+    live = [sb for sb in blocks if sb is not None]
+    if not live:
+        return [(0, None) for _ in blocks]
+    gub = np.min([sb.ub for sb in live], axis=0)
+    want = np.array([sb.lb for sb in live]) <= gub + 2 * (TIE_ABS + TIE_REL * (gub + 1.0))
+    while True:
+        for b, sb in enumerate(live):
+            todo = want[b] & ~sb.known
+            if todo.any():
+                _exact_best(seen, screen, sb, todo)
+        # Bounds again: a block redone in float64 has exact ones now.
+        L = np.array([sb.lb for sb in live])
+        m = np.where(want, np.array([sb.dk for sb in live]), -np.inf).max(axis=0)
+        more = ~want & (L <= m + 2 * (TIE_ABS + TIE_REL * (m + 1.0)))
+        if not more.any():
+            break
+        want |= more
+    rows, live_rows = [], iter(want)
+    for sb in blocks:
+        if sb is None:
+            rows.append((0, None))
+            continue
+        keep, blk, c = next(live_rows), sb.blk, sb.c
+        rows.append((len(blk.x), (blk.x[c], blk.y[c], blk.yaw, np.where(keep, sb.dk, np.inf), sb.mean,
+                                  np.where(keep, sb.tk, np.inf))))
+    return rows
 
 
 CANDIDATE_METHODS: dict[str, Callable] = {"reference": reference_candidates, "fast": fast_candidates}
@@ -683,6 +1056,7 @@ def _sq_dist_fast(S, S2, P):
     return np.maximum(D, 0.0, out=D)
 
 
+@one_blas_thread()
 def best_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock],
                  progress: Callable[[int], None] | None = None, workers: int | None = None):
     """Per step, the best candidate over all blocks (ties: nearest the step's own frame).
@@ -777,6 +1151,7 @@ def _reduce_best(seen: _Seen, D, x, y, yaw):
     return c, dk, tk
 
 
+@one_blas_thread()
 def multi_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock], threshold: float,
                   max_matches: int, min_separation: float,
                   progress: Callable[[int], None] | None = None):
@@ -820,6 +1195,7 @@ def multi_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock]
     return out, len(X)
 
 
+@one_blas_thread()
 def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABasis,
            spec: CandidateSpec, iterations: int = 10, workers: int | None = None) -> list[Match]:
     """Improve matches below the candidate lattice by a batched compass search in (x, y, yaw).
@@ -931,6 +1307,7 @@ def transfer_library(library: Library, source: HeightMap | None, terrain: Height
     return res.library, res.report
 
 
+@one_blas_thread()
 def transfer(library: Library, source: HeightMap | None, terrain: HeightMap, basis: PCABasis | None = None,
              threshold: float | None = None, spec: CandidateSpec = CandidateSpec(),
              method: str = "fast", max_matches: int = 1, min_separation: float = 0.10,
@@ -1062,5 +1439,5 @@ __all__ = [
     "CandidateSpec", "CandidateBlock", "Match", "StepFeature", "TransferResult", "DEFAULT_THRESHOLD",
     "lattice", "count_candidates", "reference_candidates", "fast_candidates", "step_features",
     "best_matches", "fast_best_matches", "multi_matches", "refine", "transfer_pose", "transfer_library", "transfer",
-    "Progress",
+    "Progress", "clear_screen_cache", "one_blas_thread",
 ]

@@ -49,26 +49,24 @@ def test_screened_matches_are_the_fast_and_reference_ones(course, feats, maybe_s
 
 @pytest.mark.parametrize("course", ["flat", "logs1", "rocks1,flat", "real:C", "real:D"])
 def test_float32_distances_are_well_inside_the_bound(course, feats, maybe_shared_terrain):
-    """|D32 - D| over every candidate of several yaws stays below 1/20 of the screening bound."""
+    """|D32 - D| over every candidate of several yaws stays below 1/20 of the screening bound
+    (D32 from the screen's own float32 projections, D from fast_candidates' float64 ones)."""
     hm = _terrain(course, maybe_shared_terrain)
     basis = PCABasis.load()
     grid, spec = basis.grid, T.CandidateSpec()
     n, sub, sampler, seen = grid.size, T._commensurate(spec.xy_step, grid), T._Sampler(hm), T._seen(feats)
-    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
-    c_ones, c_mu = basis.components.sum(axis=1), basis.components @ basis.mean
-    z0, zr = 0.5 * (hm.z.min() + hm.z.max()), 0.5 * (hm.z.max() - hm.z.min())
+    screen = T._TerrainScreen(hm, basis, spec, sub)
+    kernels, c_ones, c_mu = screen.kernels, screen.c_ones, screen.c_mu
     for yaw in spec.yaws()[::4]:
         a, b, x, y = T.lattice(hm, spec, yaw, grid)
-        Z, view, rows, cols = T._lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
-        Z32 = (Z - z0).astype(np.float32)
-        o32 = T._window_products(T._window_view(Z32, sub[0], grid), rows, cols, kernels.astype(np.float32), n)
-        P32 = o32[:, :-1] - o32[:, -1:] * c_ones.astype(np.float32) - c_mu.astype(np.float32)
-        p2 = np.einsum("ij,ij->i", P32, P32)
-        D32 = P32 @ seen.S_2.T.astype(np.float32) + p2[:, None]
+        blk, made = screen.block(yaw)
+        assert made and np.array_equal(blk.x, x) and np.array_equal(blk.y, y)
+        D32 = blk.P32 @ seen.S_2.T.astype(np.float32) + blk.p2[:, None]
+        _, view, rows, cols = T._lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
         o = T._window_products(view, rows, cols, kernels, n)
         P = o[:, :-1] - o[:, -1:] * c_ones - c_mu
         D = P @ seen.S_2.T + np.einsum("ij,ij->i", P, P)[:, None]
-        scale = (np.sqrt(seen.S2) + np.sqrt(p2.max() * (1 + 1e-3))) ** 2 + n * zr * zr
+        scale = (np.sqrt(seen.S2) + np.sqrt(blk.p2.max() * (1 + 1e-3))) ** 2 + n * screen.zr ** 2
         assert np.all(np.abs(D32 - D) <= T.SCREEN_REL * scale / 20)
 
 
