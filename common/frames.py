@@ -51,7 +51,7 @@ def quat_conjugate(q):
 def quat_to_matrix(q):
     q = np.asarray(q, dtype=float)
     if q.shape == (4,):
-        w, x, y, z = (float(v) for v in quat_normalize(q))
+        w, x, y, z = _unit4(q)
         return np.array([
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -99,8 +99,18 @@ def quat_from_rpy(roll, pitch, yaw):
     ])
 
 
+def _unit4(q) -> tuple:
+    """quat_normalize(q) of one quaternion as four floats: the same operations in scalar
+    arithmetic (so the same bits), without its arrays; this runs several times per tick."""
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) and q.dtype == np.float64 else [float(v) for v in q]
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if n == 0 or not math.isfinite(n):
+        raise ValueError(f"quaternion {np.asarray(q, dtype=float)!r} cannot be normalised")
+    return w / n, x / n, y / n, z / n
+
+
 def quat_to_rpy(q):
-    w, x, y, z = (float(v) for v in quat_normalize(q))
+    w, x, y, z = _unit4(q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(min(1.0, max(-1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -130,6 +140,13 @@ class Pose:
     @cached_property
     def R(self) -> np.ndarray:
         return quat_to_matrix(self.quat)
+
+    @cached_property
+    def rpy(self) -> np.ndarray:
+        """quat_to_rpy(quat), computed once (read-only): a tick asks several times."""
+        r = quat_to_rpy(self.quat)
+        r.flags.writeable = False
+        return r
 
     @cached_property
     def floats(self) -> tuple:

@@ -34,29 +34,65 @@ def _ry_apply(a: float, v) -> tuple:
     return (v[0] * c + v[2] * s, v[1], -v[0] * s + v[2] * c)
 
 
+class _Leg:
+    """One leg's geometry and limits as Python floats: arithmetic on NumPy scalars costs
+    several times more, and these run several times per 10 ms tick. The same values as
+    the model's arrays, so the results are bit for bit those of the arrays."""
+
+    __slots__ = ("F", "K", "L1", "L2", "P", "front", "hi", "hip", "lo", "name", "psi_f")
+
+    def __init__(self, model: RobotModel, leg: int):
+        g = model.legs[leg]
+        self.hip, self.P = tuple(g.hip.tolist()), tuple(g.pitch_offset.tolist())
+        self.K, self.F = tuple(g.knee_offset.tolist()), tuple(g.foot_offset.tolist())
+        self.L1 = -self.K[2]
+        self.L2 = math.hypot(self.F[0], self.F[2])
+        self.psi_f = math.atan2(-self.F[0], -self.F[2])     # lower-leg angle offset to the foot
+        i0 = 3 * leg
+        self.lo = tuple(model.q_min[i0:i0 + 3].tolist())
+        self.hi = tuple(model.q_max[i0:i0 + 3].tolist())
+        self.name = LEGS[leg]
+        self.front = self.name.startswith("front")
+
+
+_LEG_CACHE: dict = {}
+
+
+def leg_constants(model: RobotModel) -> tuple:
+    """The four legs of `model` as _Leg (cached per model object)."""
+    hit = _LEG_CACHE.get(id(model))
+    if hit is None or hit[0] is not model:
+        hit = _LEG_CACHE[id(model)] = (model, tuple(_Leg(model, i) for i in range(N_LEGS)))
+    return hit[1]
+
+
 def leg_fk(leg: int, q_leg, model: RobotModel | None = None) -> np.ndarray:
     """Foot centre of one leg in the body frame from its (hip_roll, hip_pitch, knee).
 
     Scalar arithmetic on purpose: a few microseconds a leg, where NumPy on 3-vectors costs
     tens (this runs several times per 10 ms tick).
     """
-    g = (model or load_model()).legs[leg]
-    r, p, k = float(q_leg[0]), float(q_leg[1]), float(q_leg[2])
-    P, K, F = g.pitch_offset, g.knee_offset, g.foot_offset
-    a = _ry_apply(p, K)
-    b = _ry_apply(p + k, F)
+    g = leg_constants(model or load_model())[leg]
+    return np.array(_foot(g, float(q_leg[0]), float(q_leg[1]), float(q_leg[2])))
+
+
+def _foot(g: _Leg, r: float, p: float, k: float) -> tuple:
+    """leg_fk as a tuple of floats."""
+    P = g.P
+    a = _ry_apply(p, g.K)
+    b = _ry_apply(p + k, g.F)
     vx, vy, vz = P[0] + a[0] + b[0], P[1] + a[1] + b[1], P[2] + a[2] + b[2]
     cr, sr = math.cos(r), math.sin(r)
     h = g.hip
-    return np.array([h[0] + vx, h[1] + vy * cr - vz * sr, h[2] + vy * sr + vz * cr])
+    return (h[0] + vx, h[1] + vy * cr - vz * sr, h[2] + vy * sr + vz * cr)
 
 
 def knee_fk(leg: int, q_leg, model: RobotModel | None = None) -> np.ndarray:
     """The knee joint of one leg in the body frame from its (hip_roll, hip_pitch, knee)."""
-    g = (model or load_model()).legs[leg]
+    g = leg_constants(model or load_model())[leg]
     r, p = float(q_leg[0]), float(q_leg[1])
-    a = _ry_apply(p, g.knee_offset)
-    vx, vy, vz = g.pitch_offset[0] + a[0], g.pitch_offset[1] + a[1], g.pitch_offset[2] + a[2]
+    a = _ry_apply(p, g.K)
+    vx, vy, vz = g.P[0] + a[0], g.P[1] + a[1], g.P[2] + a[2]
     cr, sr = math.cos(r), math.sin(r)
     h = g.hip
     return np.array([h[0] + vx, h[1] + vy * cr - vz * sr, h[2] + vy * sr + vz * cr])
@@ -64,9 +100,9 @@ def knee_fk(leg: int, q_leg, model: RobotModel | None = None) -> np.ndarray:
 
 def feet_body(q, model: RobotModel | None = None) -> np.ndarray:
     """(4, 3) foot centres in the body frame from the 12 joint angles."""
-    model = model or load_model()
-    q = np.asarray(q, float)
-    return np.array([leg_fk(i, q[3 * i:3 * i + 3], model) for i in range(N_LEGS)])
+    legs = leg_constants(model or load_model())
+    q = np.asarray(q, float).tolist()
+    return np.array([_foot(legs[i], q[3 * i], q[3 * i + 1], q[3 * i + 2]) for i in range(N_LEGS)])
 
 
 def feet_world(q, body: Pose, model: RobotModel | None = None) -> np.ndarray:
@@ -91,41 +127,33 @@ def leg_ik(leg: int, foot, model: RobotModel | None = None, check_limits: bool =
     every walking pose, or the leg folded up above it) the first within the limits is taken.
     Raises KinematicsError when the target is out of reach or needs angles outside limits.
     """
-    model = model or load_model()
-    g = model.legs[leg]
+    g = leg_constants(model or load_model())[leg]
     d = (float(foot[0]) - g.hip[0], float(foot[1]) - g.hip[1], float(foot[2]) - g.hip[2])
-    s = g.pitch_offset[1]                   # lateral offset of the leg plane
-    name = LEGS[leg]
+    s = g.P[1]                              # lateral offset of the leg plane
     ryz2 = d[1] ** 2 + d[2] ** 2
     if ryz2 < s * s:
-        raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} is inside the hip "
+        raise KinematicsError(f"{g.name}: foot target {np.round(foot, 4).tolist()} is inside the hip "
                               f"(lateral distance {math.sqrt(ryz2):.4f} m < {abs(s):.4f} m)")
-    i0 = 3 * leg
-    lo, hi = model.q_min[i0:i0 + 3], model.q_max[i0:i0 + 3]
+    lo, hi = g.lo, g.hi
     h = math.sqrt(ryz2 - s * s)
     first = None
     for z_l in (-h, h):
-        q = _leg_branch(leg, d, z_l, model, foot)
-        bad = [(JOINT_NAMES[i0 + j], q[j], lo[j], hi[j]) for j in range(3) if not lo[j] <= q[j] <= hi[j]]
-        if not bad:
-            return q
+        q = _leg_branch(g, d, z_l, foot)
+        if lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1] and lo[2] <= q[2] <= hi[2]:
+            return np.array(q)
+        bad = [(JOINT_NAMES[3 * leg + j], q[j], lo[j], hi[j]) for j in range(3) if not lo[j] <= q[j] <= hi[j]]
         first = first or (q, bad)
     q, bad = first
     if check_limits:
         desc = ", ".join(f"{n} = {v:.3f} outside [{a}, {b}]" for n, v, a, b in bad)
-        raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} needs {desc}")
-    return q
+        raise KinematicsError(f"{g.name}: foot target {np.round(foot, 4).tolist()} needs {desc}")
+    return np.array(q)
 
 
-def _leg_branch(leg, d, z_l, model, foot):
+def _leg_branch(g: _Leg, d, z_l, foot) -> list:
     """One IK branch: z_l is the foot's height below (< 0) or above the hip in the leg plane."""
-    g = model.legs[leg]
-    s = g.pitch_offset[1]
-    L1 = -g.knee_offset[2]
-    fx, fz = g.foot_offset[0], g.foot_offset[2]
-    L2 = math.hypot(fx, fz)
-    psi_f = math.atan2(-fx, -fz)            # lower-leg angle offset to the foot
-    name = LEGS[leg]
+    s = g.P[1]
+    L1, L2 = g.L1, g.L2
     # Hip roll: in the y-z plane the leg is the vector (s, z_l) rotated by the roll angle.
     roll = (math.atan2(d[2], d[1]) - math.atan2(z_l, s) + math.pi) % (2 * math.pi) - math.pi
 
@@ -135,20 +163,19 @@ def _leg_branch(leg, d, z_l, model, foot):
     r2 = x * x + z_l * z_l
     c = (r2 - L1 * L1 - L2 * L2) / (2 * L1 * L2)
     if c > 1 + 1e-12 or c < -1 - 1e-12:
-        raise KinematicsError(f"{name}: foot target {np.round(foot, 4).tolist()} is out of reach "
+        raise KinematicsError(f"{g.name}: foot target {np.round(foot, 4).tolist()} is out of reach "
                               f"(distance {math.sqrt(r2):.4f} m from the hip_pitch axis, "
                               f"reach {abs(L1 - L2):.4f}..{L1 + L2:.4f} m)")
     gamma = math.acos(min(1.0, max(-1.0, c)))
-    if name.startswith("front"):
+    if g.front:
         gamma = -gamma
     psi_t = math.atan2(-x, -z_l)
     pitch = psi_t - math.atan2(L2 * math.sin(gamma), L1 + L2 * math.cos(gamma))
-    knee = gamma - psi_f
+    knee = gamma - g.psi_f
 
-    i0 = 3 * leg
     q = [roll, pitch, knee]
     for j in range(3):
-        lo, hi = model.q_min[i0 + j], model.q_max[i0 + j]
+        lo, hi = g.lo[j], g.hi[j]
         a = _wrap_into(q[j], lo, hi) if j else q[j]
         # Angles a rounding error outside a limit are on it.
         if lo - 1e-9 < a < lo:
@@ -156,7 +183,7 @@ def _leg_branch(leg, d, z_l, model, foot):
         elif hi < a < hi + 1e-9:
             a = hi
         q[j] = a
-    return np.array(q)
+    return q
 
 
 def ik_body(feet, model: RobotModel | None = None, check_limits: bool = True) -> np.ndarray:

@@ -95,14 +95,19 @@ class RateLoop:
         return start
 
     def stats(self) -> TimingStats:
+        """The figures so far. About a millisecond for full windows: a process calls it off
+        its loop (the executor: from its planning thread). Safe beside the loop's thread:
+        the windows are copied first (one C call each, so no append lands half-way)."""
+        periods, errors, compute = tuple(self._periods), tuple(self._errors), tuple(self._compute)
+
         def pct(d, q):
-            return float(np.percentile(np.fromiter(d, float), q)) if d else 0.0
+            return float(np.percentile(np.array(d, float), q)) if d else 0.0
         return TimingStats(
             self.ticks, self.overruns, self.late_ticks,
-            float(np.mean(self._periods)) if self._periods else 0.0,
-            pct(self._periods, 50), pct(self._periods, 99),
-            pct(self._errors, 50), pct(self._errors, 99), self._err_max,
-            pct(self._compute, 50), pct(self._compute, 99), self._compute_max,
+            float(np.mean(periods)) if periods else 0.0,
+            pct(periods, 50), pct(periods, 99),
+            pct(errors, 50), pct(errors, 99), self._err_max,
+            pct(compute, 50), pct(compute, 99), self._compute_max,
         )
 
 

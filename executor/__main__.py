@@ -156,10 +156,15 @@ class Shell:
             self.bus.publish("EXECUTOR_TICK", out.annotation(utime, self.seq, inp, self.tick_sources))
         self.seq += 1
 
-    def _publish_status(self, out, inp):
-        # The percentiles cost a few milliseconds: once a second, not in every status tick.
+    def _refresh_stats(self):
+        """The timing percentiles, once a second (about 1 ms of work: the planning thread
+        does it, not a tick, where it was the 1 % of ticks at the compute p99)."""
         if self._stats is None or self.loop.ticks - self._stats_tick >= self.shell_cfg.rate:
             self._stats, self._stats_tick = self.loop.stats(), self.loop.ticks
+
+    def _publish_status(self, out, inp):
+        if self._stats is None:
+            self._refresh_stats()
         s = self._stats
         m = executor_status_t()
         m.utime = now_utime()
@@ -195,6 +200,7 @@ class Shell:
             if not self.planned.wait(0.1):
                 continue
             self.planned.clear()
+            self._refresh_stats()
             try:
                 self.core.plan_ahead()
             except Exception as e:      # the gait holds on four feet without new steps

@@ -587,12 +587,15 @@ class ExecutorCore:
     def _corrected_body(self, target: Pose, measured: Pose, dt: float) -> Pose:
         """The paper's idea of an integral correction of the body pose: command the body
         where it must be for the real one to end up at the target."""
-        rt, rm = quat_to_rpy(target.quat), quat_to_rpy(measured.quat)
-        err = np.r_[target.pos - measured.pos, rt[:2] - rm[:2]]
-        self._integral = np.clip(self._integral + self.cfg.body_ki * err * dt,
-                                 -self.cfg.body_i_max, self.cfg.body_i_max)
-        pos = target.pos + self._integral[:3]
-        return Pose(pos, quat_from_rpy(rt[0] + self._integral[3], rt[1] + self._integral[4], rt[2]))
+        # In floats, every tick: the arrays' arithmetic element by element (np.clip's values,
+        # a zero's sign aside); the measured pose's angles computed once a tick (Pose.rpy).
+        rt, rm = quat_to_rpy(target.quat).tolist(), measured.rpy.tolist()
+        tp, mp = target.pos.tolist(), measured.pos.tolist()
+        err = (tp[0] - mp[0], tp[1] - mp[1], tp[2] - mp[2], rt[0] - rm[0], rt[1] - rm[1])
+        ki, lim = self.cfg.body_ki, self.cfg.body_i_max
+        i = [min(max(a + ki * e * dt, -lim), lim) for a, e in zip(self._integral.tolist(), err)]
+        self._integral = np.array(i)
+        return Pose(np.array([tp[0] + i[0], tp[1] + i[1], tp[2] + i[2]]), quat_from_rpy(rt[0] + i[3], rt[1] + i[4], rt[2]))
 
     def gait_command(self, inp: TickInput, dt: float):
         self.gait.observe_feet(feet_world(inp.q, inp.body, self.model))

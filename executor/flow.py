@@ -40,9 +40,8 @@ import numpy as np
 from common.footholds import terrain_height
 from common.frames import Pose, quat_from_rpy, quat_to_rpy
 
-from .gait import (ABORT_DOWN, CRAWL_SEQUENCE, CrawlGait, GaitConfig, GaitOutput, ccw, inset_polygon, project_to_polygon,
-                   stability_margin, wrap_angle)
-from .spline import min_jerk
+from .gait import (ABORT_DOWN, CRAWL_SEQUENCE, CrawlGait, GaitConfig, GaitOutput, _min_jerk, ccw, inset_polygon,
+                   project_to_polygon, stability_margin, wrap_angle)
 
 G = 9.81
 DT = 0.01                       # the preview controller's step: the executor's tick
@@ -78,6 +77,20 @@ _M = np.column_stack([np.ones(_g.size ** 2), *_ROUGH_GRID])
 _ROUGH_FIT = _M @ np.linalg.pinv(_M)          # projection onto planes over that grid
 
 
+_REF_FIELDS = ("t0", "t_ds", "t_ds_planned", "t_end", "zmp_from", "zmp_in", "zmp")
+
+
+def _ref_key(plans, rest_zmp) -> tuple:
+    """Everything the ZMP reference timeline is made of (FlowGait._zmp_ref)."""
+    return (tuple((p["t0"], p["t_ds"], p["t_ds_planned"], p["t_end"], *p["zmp_from"], *p["zmp_in"], *p["zmp"])
+                  for p in plans), tuple(rest_zmp))
+
+
+def _gate_key(tri, zin, zmp) -> tuple:
+    """What the lift gate's places depend on, exactly (the margin aside, a constant)."""
+    return (np.asarray(tri, float).tobytes(), np.asarray(zin, float).tobytes(), np.asarray(zmp, float).tobytes())
+
+
 class FlowGait(CrawlGait):
     def __init__(self, config: GaitConfig = GaitConfig(), terrain=None, model=None):
         super().__init__(config, terrain, model)
@@ -93,6 +106,7 @@ class FlowGait(CrawlGait):
         self._t_in, self.gait_time = None, 0.0
         self._pred = None                # the state after the last planned step (None: not started)
         self._ref_cache = None           # (plans' key, t at index 0, ZMP reference timeline)
+        self._ref_ahead = {}             # key -> (t at index 0, timeline): sampled by plan_ahead
         self._stalled = 0.0
         self.stalls = 0                  # times the plan waited lag_timeout for the body
 
@@ -146,7 +160,16 @@ class FlowGait(CrawlGait):
     def plan_ahead(self, now: float | None = None, max_steps: int = 8) -> int:
         """Plan steps until the plan reaches `lookahead` beyond the preview horizon (or nothing
         wants to move). Safe to call from another thread than `update`. Returns how many
-        steps it added."""
+        steps it added. Called between ticks (background), it also does ahead what the
+        next tick would compute itself (the lift gate, the ZMP reference timeline)."""
+        if not self.background:
+            return self._plan_steps(now, max_steps)
+        self._prepare_gate()
+        added = self._plan_steps(now, max_steps)
+        self._prepare_ref()
+        return added
+
+    def _plan_steps(self, now: float | None, max_steps: int) -> int:
         added = 0
         while added < max_steps:
             with self._lock:
@@ -273,40 +296,82 @@ class FlowGait(CrawlGait):
 
     # -------------------------------------------------------- the tick
 
-    def _zmp_ref(self, times: np.ndarray) -> np.ndarray:
-        """The ZMP reference at `times` from the plans (lock held)."""
+    def _zmp_ref(self, times: np.ndarray, plans=None, rest_zmp=None) -> np.ndarray:
+        """The ZMP reference at `times` (ascending) from the plans (lock held), or from
+        `plans` and `rest_zmp` (copies of what they would be)."""
+        plans = self._plans if plans is None else plans
+        rest_zmp = self._rest["zmp"] if rest_zmp is None else rest_zmp
         out = np.empty((len(times), 2))
-        out[:] = self._rest["zmp"] if not self._plans else self._plans[-1]["zmp"]
-        done = np.zeros(len(times), bool)
-        prev = None
-        for p in self._plans:
-            if prev is None:
-                before = times < p["t0"]
-                out[before & ~done] = p["zmp_from"]
-                done |= before
-            m = (times < p["t0"] + p["t_ds"]) & ~done          # four feet: to the swing's entry
-            s = np.clip((times[m] - p["t0"]) / p["t_ds_planned"], 0.0, 1.0)    # (a wait holds the end)
+        out[:] = rest_zmp if not plans else plans[-1]["zmp"]
+        # Each phase takes the times before its end not taken by an earlier one: with the
+        # times in order, a slice [done, end) (what boolean masks gave, at a fraction of
+        # their cost: the same elements, the same arithmetic).
+        done = 0
+        first = True
+        for p in plans:
+            if first:
+                end = max(done, int(np.searchsorted(times, p["t0"])))
+                out[done:end] = p["zmp_from"]
+                done, first = end, False
+            end = max(done, int(np.searchsorted(times, p["t0"] + p["t_ds"])))   # four feet: to the swing's entry
+            s = np.clip((times[done:end] - p["t0"]) / p["t_ds_planned"], 0.0, 1.0)    # (a wait holds the end)
             s = s * s * (3.0 - 2.0 * s)
-            out[m] = p["zmp_from"] + s[:, None] * (p["zmp_in"] - p["zmp_from"])
-            done |= m
-            m = (times < p["t_end"]) & ~done                    # swing: on through the triangle
-            s = np.clip((times[m] - p["t0"] - p["t_ds"]) / max(p["t_end"] - p["t0"] - p["t_ds"], 1e-6), 0.0, 1.0)
-            out[m] = p["zmp_in"] + s[:, None] * (p["zmp"] - p["zmp_in"])
-            done |= m
-            prev = p
+            out[done:end] = p["zmp_from"] + s[:, None] * (p["zmp_in"] - p["zmp_from"])
+            done = end
+            end = max(done, int(np.searchsorted(times, p["t_end"])))           # swing: on through the triangle
+            s = np.clip((times[done:end] - p["t0"] - p["t_ds"]) / max(p["t_end"] - p["t0"] - p["t_ds"], 1e-6), 0.0, 1.0)
+            out[done:end] = p["zmp_in"] + s[:, None] * (p["zmp"] - p["zmp_in"])
+            done = end
         return out
 
     def _ref_window(self, n: int) -> np.ndarray:
         """The ZMP reference at the next n ticks, from a timeline sampled once for as long as
-        the plans stay as they are (lock held)."""
-        key = (tuple((p["t0"], p["t_ds"], p["t_ds_planned"], p["t_end"], *p["zmp_from"], *p["zmp_in"], *p["zmp"])
-                     for p in self._plans), tuple(self._rest["zmp"]))
+        the plans stay as they are (lock held). A new one is mostly sampled ahead already,
+        by plan_ahead (_prepare_ref)."""
+        key = _ref_key(self._plans, self._rest["zmp"])
         c = self._ref_cache
         k = 0 if c is None else int(round((self._t - c[1]) / DT))
         if c is None or c[0] != key or k < 0 or k + n + 1 > len(c[2]):
-            c = self._ref_cache = (key, self._t, self._zmp_ref(self._t + DT * np.arange(0, 3 * n + 1)))
+            ahead = self._ref_ahead.get(key)
+            if ahead is not None and ahead[0] == self._t and len(ahead[1]) == 3 * n + 1:
+                c = self._ref_cache = (key, self._t, ahead[1])
+            else:
+                c = self._ref_cache = (key, self._t, self._zmp_ref(self._t + DT * np.arange(0, 3 * n + 1)))
             k = 0
         return c[2][k + 1:k + n + 1]
+
+    def _prepare_ref(self):
+        """Sample, outside the tick, the reference timelines the next tick would sample
+        itself: for the plans as they are, when the tick's timeline no longer fits them (a
+        step planned, a place moved, a wait), and for the plans less the step under way when
+        that step may end in the next tick. Each is sampled at the times the tick would use
+        (from the preview's time now), so it is the tick's own result; the tick takes it
+        only when its key and time are still those."""
+        n = len(self._gains[4])
+        with self._lock:
+            if self._pred is None:               # not started
+                return
+            t, c, ahead = self._t, self._ref_cache, self._ref_ahead
+            key = _ref_key(self._plans, self._rest["zmp"])
+            k = 0 if c is None else round((t - c[1]) / DT)
+            now = c is None or c[0] != key or k < 0 or k + n + 1 > len(c[2])
+            # _finish: the step goes, its place becomes the rest.
+            end = len(self._plans) >= 2 and self._plans[0]["t_end"] <= self.gait_time + 2 * DT
+            end_key = _ref_key(list(self._plans)[1:], self._plans[0]["zmp"]) if end else None
+            if all(kk is None or (ahead.get(kk) or (None,))[0] == t for kk in (key if now else None, end_key)):
+                return                           # nothing to do, or done already for this t
+            plans = [{f: (np.array(p[f], float) if f.startswith("zmp") else p[f]) for f in _REF_FIELDS}
+                     for p in self._plans]
+            rest = np.array(self._rest["zmp"], float)
+        wanted = []
+        if now:
+            wanted.append((key, plans, rest))
+        if end:
+            wanted.append((end_key, plans[1:], plans[0]["zmp"]))
+        times = t + DT * np.arange(0, 3 * n + 1)
+        ready = {kk: (t, self._zmp_ref(times, ps, r)) for kk, ps, r in wanted}
+        with self._lock:
+            self._ref_ahead = ready
 
     def _advance_preview(self, t: float):
         A, B, C, K, f = self._gains
@@ -373,8 +438,10 @@ class FlowGait(CrawlGait):
         mb = getattr(self, "_measured_body", None)
         rate = 1.0
         if mb is not None and self.body is not None and self._plans:
-            lag = float(np.hypot(*(np.asarray(mb.pos[:2]) - self.body.pos[:2])))
-            rate = float(np.clip((self.cfg.lag_stop - lag) / (self.cfg.lag_stop - self.cfg.lag_slow), 0.0, 1.0))
+            (mx, my), (bx, by) = mb.pos[:2].tolist(), self.body.pos[:2].tolist()
+            lag = float(np.hypot(mx - bx, my - by))
+            rate = (self.cfg.lag_stop - lag) / (self.cfg.lag_stop - self.cfg.lag_slow)
+            rate = min(max(rate, 0.0), 1.0)        # np.clip's value, on a float
         self._stalled = self._stalled + dt if rate < 0.05 else 0.0
         if self._stalled > self.cfg.lag_timeout:
             # Stopped too long: the body cannot get where the plan wants it. Plan on from where
@@ -389,7 +456,8 @@ class FlowGait(CrawlGait):
         return self.gait_time
 
     def _velocity_changed(self) -> bool:
-        return bool(np.any(np.abs(self.velocity - self._planned_v) > np.array([0.01, 0.01, 0.05])))
+        (vx, vy, w), (px, py, pw) = self.velocity.tolist(), self._planned_v.tolist()
+        return abs(vx - px) > 0.01 or abs(vy - py) > 0.01 or abs(w - pw) > 0.05
 
     def _ready_to_lift(self, st) -> bool:
         """The swing may begin: the planned centre of mass, and the measured one, are inside
@@ -403,14 +471,39 @@ class FlowGait(CrawlGait):
         if not st.get("checked"):
             # The feet are not quite where the plan had them: the places it planned for the
             # COM move into the real triangle (its centroid, if the margin leaves nothing).
+            # plan_ahead has mostly done that already (_prepare_gate): taken when it was done
+            # for this very triangle and these places.
             st["checked"] = True
-            region = inset_polygon(ccw(tri), cfg.margin)
-            for key in ("zmp_in", "zmp"):
-                st[key] = tri.mean(axis=0) if region is None else project_to_polygon(st[key], region)
+            zin, zmp = st["zmp_in"], st["zmp"]
+            ahead = st.get("gate")
+            if ahead is not None and ahead[0] == _gate_key(tri, zin, zmp):
+                st["zmp_in"], st["zmp"] = ahead[1]
+            else:
+                st["zmp_in"], st["zmp"] = self._gate_places(tri, zin, zmp)
         if stability_margin(self._x[0], tri) < st["lift_margin"]:
             return False
         mb = getattr(self, "_measured_body", None)
         return mb is None or stability_margin(self._com_of(mb), tri) >= st["lift_margin_measured"]
+
+    def _gate_places(self, tri, zin, zmp) -> tuple:
+        """The ZMP places zin and zmp moved into the triangle tri inset by the margin."""
+        region = inset_polygon(ccw(tri), self.cfg.margin)
+        return tuple(tri.mean(axis=0) if region is None else project_to_polygon(z, region) for z in (zin, zmp))
+
+    def _prepare_gate(self):
+        """The lift gate's first look at the step under way (_ready_to_lift), ahead of the
+        tick that needs it: the inset triangle costs a tenth of a millisecond. The stance
+        does not change between the step's start and that tick, so the tick mostly finds it
+        done for its triangle and takes it; otherwise it computes it itself."""
+        with self._lock:
+            st = self._plans[0] if self._plans else None
+            if st is None or st.get("checked") or "gate" in st:    # (done once: the tick checks it)
+                return
+            tri = self.footholds[st["stance"], :2]          # (copies: computed on outside the lock)
+            zin, zmp = np.array(st["zmp_in"], float), np.array(st["zmp"], float)
+        gate = (_gate_key(tri, zin, zmp), self._gate_places(tri, zin, zmp))
+        with self._lock:
+            st["gate"] = gate
 
     def _delay(self, d: float):
         """The step under way waits d longer on four feet; everything after it moves on by d."""
@@ -481,15 +574,15 @@ class FlowGait(CrawlGait):
         if st is None:
             z, pitch, yaw = r["z"], r["pitch"], r["yaw"]
         else:
-            s = float(min_jerk((t - st["t0"]) / max(st["t_end"] - st["t0"], 1e-6)))
+            s = _min_jerk((t - st["t0"]) / max(st["t_end"] - st["t0"], 1e-6))
             z = st["z_from"] + s * (st["z"] - st["z_from"])
             pitch = st["pitch_from"] + s * (st["pitch"] - st["pitch_from"])
             yaw = st["yaw_from"] + s * wrap_angle(st["yaw"] - st["yaw_from"])
         quat = quat_from_rpy(0.0, pitch, yaw)
-        c, s_ = np.cos(yaw), np.sin(yaw)
-        off = np.asarray(self.cfg.com_offset, float)
-        com = self._x[0]
-        return Pose(np.array([com[0] - (c * off[0] - s_ * off[1]), com[1] - (s_ * off[0] + c * off[1]), z]), quat)
+        c, s_ = float(np.cos(yaw)), float(np.sin(yaw))     # (NumPy's, as before: the same bits)
+        o0, o1 = (float(v) for v in self.cfg.com_offset)
+        x, y = self._x[0].tolist()
+        return Pose(np.array([x - (c * o0 - s_ * o1), y - (s_ * o0 + c * o1), z]), quat)
 
 
 #: The walking controllers, by name (GaitConfig.style).

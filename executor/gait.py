@@ -203,15 +203,35 @@ def project_to_polygon(p, poly):
 
 
 def stability_margin(p, feet_xy):
-    """Signed distance of p inside the convex hull of the support feet (negative outside)."""
-    poly = ccw(feet_xy)
-    n = len(poly)
+    """Signed distance of p inside the convex hull of the support feet (negative outside).
+
+    Scalar arithmetic (it runs every swinging tick): the operations of ccw() and of the edge
+    loop in the same order, np.hypot for the edge length, so the same bits as the arrays."""
+    pts = np.asarray(feet_xy, float)[:, :2]
+    n = len(pts)
+    if n >= 8:                   # np.sum adds 8 or more terms in another order
+        pts = ccw(pts).tolist()
+    else:
+        pts = pts.tolist()
+        area = 0.0
+        for i in range(n):       # twice ccw()'s area
+            a, b = pts[i], pts[(i + 1) % n]
+            area += a[0] * b[1] - b[0] * a[1]
+        if not 0.5 * area > 0:
+            pts = pts[::-1]
+    px, py = float(p[0]), float(p[1])
     m = np.inf
     for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        e = b - a
-        m = min(m, (e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0])) / np.hypot(*e))
+        a, b = pts[i], pts[(i + 1) % n]
+        e0, e1 = b[0] - a[0], b[1] - a[1]
+        m = min(m, (e0 * (py - a[1]) - e1 * (px - a[0])) / np.hypot(e0, e1))
     return m
+
+
+def _min_jerk(s: float) -> float:
+    """executor.spline.min_jerk on one float, without NumPy's scalar overhead (same bits)."""
+    s = min(max(s, 0.0), 1.0)
+    return s ** 3 * (10.0 + s * (-15.0 + 6.0 * s))
 
 
 def _lerp_pose(a: Pose, b: Pose, s: float) -> Pose:
@@ -273,9 +293,11 @@ class CrawlGait:
         if mb is None:
             return False
         com = mb.pos[:2] + mb.R[:2, :2] @ np.asarray(self.cfg.com_offset)
-        margin = stability_margin(com, self.footholds[st["stance"], :2])
-        tilt = np.abs(quat_to_rpy(mb.quat)[:2] - quat_to_rpy(st["body_to"].quat)[:2]).max()
-        return margin < self.cfg.abort_margin or tilt > self.cfg.abort_tilt
+        if stability_margin(com, self.footholds[st["stance"], :2]) < self.cfg.abort_margin:
+            return True
+        # Pose.rpy: each pose's angles computed once (the target's stays for the whole step).
+        tilt = np.abs(mb.rpy[:2] - st["body_to"].rpy[:2]).max()
+        return tilt > self.cfg.abort_tilt
 
     def observe_body(self, body: Pose):
         """The measured body pose (kept for the controller's use; the crawl itself plans from
@@ -538,18 +560,21 @@ class CrawlGait:
         return st["abort_from"] + a * (down - st["abort_from"]), a >= 1.0
 
     def _swing_point(self, st, s: float) -> np.ndarray:
-        start, target = st["start"], st["target"]
-        down = target[2] - self.cfg.touchdown_depth
         # Up, across at clearance height, down: lift in the first 30 %, travel between 25 %
         # and 75 %, lower in the last 25 %. Moving across while still low stubs the toe on
         # the rock in front of it.
-        h = min_jerk((s - 0.25) / 0.5)
-        xy = start[:2] + h * (target[:2] - start[:2])
+        # In floats (this runs every swinging tick): the arrays' operations, element by element.
+        s = float(s)
+        h = _min_jerk((s - 0.25) / 0.5)
+        x0, y0, z0 = np.asarray(st["start"], float).tolist()
+        x1, y1, z1 = np.asarray(st["target"], float).tolist()
+        zc = float(st["z_clear"])
+        down = z1 - self.cfg.touchdown_depth
         if s < 0.5:
-            z = start[2] + (st["z_clear"] - start[2]) * min_jerk(s / 0.3)
+            z = z0 + (zc - z0) * _min_jerk(s / 0.3)
         else:
-            z = st["z_clear"] + (down - st["z_clear"]) * min_jerk((s - 0.75) / 0.25)
-        return np.array([xy[0], xy[1], z])
+            z = zc + (down - zc) * _min_jerk((s - 0.75) / 0.25)
+        return np.array([x0 + h * (x1 - x0), y0 + h * (y1 - y0), z])
 
     def update(self, t: float) -> GaitOutput:
         cfg = self.cfg
@@ -602,10 +627,11 @@ class CrawlGait:
         """12 joint angles realising the feet relative to the (corrected) body pose."""
         body = body_cmd or out.body
         local = body.apply_inverse(out.feet)
+        rows = local.tolist()            # leg_ik reads floats: cheaper from lists than from arrays
         q = np.empty(12)
         for i in range(4):
             try:
-                q[3 * i:3 * i + 3] = leg_ik(i, local[i], self.model)
+                q[3 * i:3 * i + 3] = leg_ik(i, rows[i], self.model)
             except KinematicsError:
                 # Out of reach or past a limit: the nearest angles it can hold.
                 self.ik_failures += 1

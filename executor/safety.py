@@ -9,6 +9,7 @@ joint limits, gains into their bounds.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -102,20 +103,28 @@ class JointCommand:
         return c
 
 
+@lru_cache(maxsize=8)
+def _bounds(cfg: SafetyConfig) -> tuple:
+    """post_check's bounds of (q_des, kp, kd, tau_ff) end to end, per config, computed once."""
+    m = load_model()
+    lo = np.concatenate([m.q_min + cfg.limit_margin, np.zeros(12), np.zeros(12), -m.effort])
+    hi = np.concatenate([m.q_max - cfg.limit_margin, np.full(12, cfg.max_kp), np.full(12, cfg.max_kd), m.effort])
+    lo.flags.writeable = hi.flags.writeable = False
+    return lo, hi
+
+
 def post_check(cfg: SafetyConfig, cmd: JointCommand) -> tuple[JointCommand, str]:
     """The command made safe to send, and a note when something was changed."""
-    arrays = (cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff)
-    if not all(np.all(np.isfinite(a)) for a in arrays):
+    # The four clamped arrays end to end: one clamp instead of four (this runs every tick).
+    v = np.concatenate((cmd.q_des, cmd.kp, cmd.kd, cmd.tau_ff, cmd.qd_des))
+    if not np.isfinite(v).all():
         return JointCommand.damping(cfg.damp_kd), "non-finite command replaced by damping"
     if cmd.mode != joint_command_t.MODE_PD:
         return cmd, ""
-    m = load_model()
-    lo, hi = m.q_min + cfg.limit_margin, m.q_max - cfg.limit_margin
-    note = ""
-    if np.any(cmd.q_des < lo) or np.any(cmd.q_des > hi):
-        note = "set-points clamped to joint limits"
-    cmd.q_des = np.clip(cmd.q_des, lo, hi)
-    cmd.kp = np.clip(cmd.kp, 0.0, cfg.max_kp)
-    cmd.kd = np.clip(cmd.kd, 0.0, cfg.max_kd)
-    cmd.tau_ff = np.clip(cmd.tau_ff, -m.effort, m.effort)
+    lo, hi = _bounds(cfg)
+    # np.clip's values on finite numbers (at most a zero's sign differs), at a fraction of
+    # its cost on small arrays.
+    c = np.minimum(np.maximum(v[:48], lo), hi)
+    note = "set-points clamped to joint limits" if (c[:12] != v[:12]).any() else ""
+    cmd.q_des, cmd.kp, cmd.kd, cmd.tau_ff = c[:12], c[12:24], c[24:36], c[36:]
     return cmd, note
