@@ -13,6 +13,7 @@ is a statement about the whole run).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 from collections import deque
@@ -60,6 +61,12 @@ class RateLoop:
         self._compute = deque(maxlen=window)
         self._err_max = self._compute_max = 0.0
         np.percentile(np.zeros(2), 50)     # the first call costs 10 ms (lazy imports): not in a tick
+
+    def next_start(self, now: float) -> float:
+        """When the next tick starts (its deadline), seen from `now`; -inf before the first."""
+        if self._deadline is None:
+            return -math.inf
+        return self._deadline if now < self._deadline else self._deadline + self.period
 
     def wait(self) -> float:
         """Block until the next deadline; returns the tick's start time (monotonic)."""

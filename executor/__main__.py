@@ -43,6 +43,11 @@ SUBSCRIPTIONS = {"JOINT_STATE": joint_state_t, "BODY_POSE": body_pose_t, "TELEOP
 # rebuild each tick's input from a recording.
 SOURCES = ("JOINT_STATE", "BODY_POSE", "TELEOP", "PLAN")
 ERROR_LOG_INTERVAL = 5.0          # s between warnings of repeated tick errors or safety notes
+# The planning thread gives way when the next tick is due within YIELD_BEFORE (more than the
+# longest stretch between two of the gait's yield points, about 2 ms), until TICK_ALLOWANCE
+# after it has started (a tick computes about 0.7 ms).
+YIELD_BEFORE = 0.0025             # s
+TICK_ALLOWANCE = 0.0015           # s
 
 
 @dataclass(frozen=True)
@@ -111,6 +116,8 @@ class Shell:
         warm_up(config, terrain)
         self.core = ExecutorCore(config, terrain=terrain)
         self.core.plan_in_background()
+        self._planner_ident = None
+        self.core.gait.yield_point = self._give_way
         self.planned = threading.Event()   # set after each tick: the planning thread looks ahead
         self.plan_errors = 0
         self.clock = clock                 # arrival times of messages, on the ticks' clock
@@ -192,10 +199,22 @@ class Shell:
         m.plan_id = self.core.plan_id
         self.bus.publish("EXECUTOR_STATUS", m)
 
+    def _give_way(self):
+        """The gait's yield point (executor/gait.py): on the planning thread, when the next
+        tick is due within YIELD_BEFORE, sleep until it has run (its compute is well under
+        TICK_ALLOWANCE), so that the two never contend for the interpreter in a tick."""
+        if threading.get_ident() != self._planner_ident:
+            return
+        now = time.monotonic()
+        due = self.loop.next_start(now) - now
+        if due < YIELD_BEFORE:
+            time.sleep(max(due, 0.0) + TICK_ALLOWANCE)
+
     def _planning(self):
         """The planning thread: after each tick, the gait's next steps (executor/flow.py). The
         tick only samples what is planned, so its compute stays well inside the period; a
         short switch interval gives the GIL back to the tick within 0.5 ms."""
+        self._planner_ident = threading.get_ident()
         while not self.stop.is_set():
             if not self.planned.wait(0.1):
                 continue

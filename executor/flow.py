@@ -181,6 +181,7 @@ class FlowGait(CrawlGait):
                 if pred["t_end"] >= horizon or not self._wants_more(pred):
                     return added
                 first = not self._plans
+            self.yield_point()
             plan, nxt = self._plan_next(pred, now_t, first)
             with self._lock:
                 if gen != self._gen:                  # dropped meanwhile: start again
@@ -234,13 +235,16 @@ class FlowGait(CrawlGait):
         # once the centre of mass is nearly as deep in the triangle as planned.
         care = float(np.clip(rough / cfg.rough_full, 0.0, 1.0))
         t_step = float(np.clip(stride / (4.0 * v) if v > 1e-6 else cfg.step_max, t_min, cfg.step_max))
+        self.yield_point()
         if target is None:
             target, ref = self._stride_target(leg, feet, pred["ref"], pred["moving"], t_step, stride)
+            self.yield_point()
         start = feet[leg].copy()
         after = feet.copy()
         after[leg] = target
         stance = [i for i in range(4) if i != leg]
         z_clear = self._clearance_height(start, target)
+        self.yield_point()
         apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
         here = Pose(np.array([pred["zmp"][0], pred["zmp"][1], pred["z"]]), quat_from_rpy(0.0, pred["pitch"], pred["yaw"]))
         body_to = self._body_target(stance, after, apex, footholds=feet, body_now=here, ref_yaw=ref[2])

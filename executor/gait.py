@@ -321,6 +321,11 @@ class CrawlGait:
     #: The crawl plans each step in the tick that starts it; nothing to do between ticks.
     background = False
 
+    #: Called at safe points of step planning (between body-place candidates): the process
+    #: shell sets it so that a planning thread gives way to a tick that is due (the call
+    #: returns at once on the tick's own thread). Never called holding a lock the tick takes.
+    yield_point = staticmethod(lambda: None)
+
     def plan_ahead(self, now=None, max_steps: int = 8) -> int:
         return 0
 
@@ -470,6 +475,7 @@ class CrawlGait:
         cfg = self.cfg
         best, best_cost = None, np.inf
         for p in cands:
+            self.yield_point()
             body = Pose(np.array([p[0] - com[0], p[1] - com[1], z]), quat)
             q = self._ik_or_none(body, footholds)
             if q is None or self._ik_or_none(body, touchdown) is None:

@@ -1,5 +1,6 @@
 """LCM helper over real udpm on loopback, and the fixed-rate loop."""
 
+import math
 import time
 
 import pytest
@@ -78,3 +79,15 @@ def test_rate_loop_maxima_cover_the_whole_run():
     assert s.period_err_max == pytest.approx(0.007, abs=1e-9)
     assert s.compute_max == pytest.approx(0.017, abs=1e-9)
     assert s.period_err_p99 == pytest.approx(0.0, abs=1e-9) and s.late_ticks == 1
+
+
+def test_rate_loop_says_when_the_next_tick_starts():
+    """What the executor's planning thread asks before it gives way to a tick that is due."""
+    now = [100.0]
+    loop = RateLoop(100.0, clock=lambda: now[0], sleep=lambda s: now.__setitem__(0, now[0] + s), spin=0.0)
+    assert loop.next_start(now[0]) == -math.inf
+    t0 = loop.wait()                              # the grid's origin
+    assert loop.next_start(t0 + 0.004) == pytest.approx(t0 + 0.01)
+    t1 = loop.wait()
+    assert t1 == pytest.approx(t0 + 0.01)
+    assert loop.next_start(t1 - 0.001) == pytest.approx(t1)    # seen before it started
