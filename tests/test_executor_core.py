@@ -130,14 +130,19 @@ def test_tilt_beyond_limit_is_an_estop():
     assert out.mode == ESTOP and "tilt" in out.reason
 
 
+def stood_then_damped(core, robot):
+    """Stand for 3 s, then 0.5 s without a fresh pose: damping (what a long drop-out does)."""
+    out, t = run(core, robot, 0.0, 3.0)
+    return run(core, robot, t, 0.5, pose_age=1.0)
+
+
 def test_a_rise_from_a_tilted_rest_goes_on_while_it_levels_the_body():
     """Damping during a 1 s mocap drop-out can sit the robot down beyond the tilt limit; when
     the pose returns it rises from there (no e-stop at the first fresh pose), and the limit
     comes back once the body is level again."""
     robot = PerfectRobot()
     core = ExecutorCore()
-    out, t = run(core, robot, 0.0, 3.0)
-    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    out, t = stood_then_damped(core, robot)
     assert out.mode == DAMP
     robot.q = standing_pose() * 0.3                 # sat down: the rise takes a while
     pos = robot.body.pos.copy()
@@ -154,23 +159,20 @@ def test_a_rise_from_a_tilted_rest_goes_on_while_it_levels_the_body():
 def test_a_rise_that_tilts_the_body_further_is_an_estop():
     robot = PerfectRobot()
     core = ExecutorCore()
-    out, t = run(core, robot, 0.0, 3.0)
-    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    out, t = stood_then_damped(core, robot)
     pos = robot.body.pos.copy()
     robot.q = standing_pose() * 0.3
-    out = core.tick(robot.input(t, body=Pose(pos, quat_from_rpy(0.0, 0.7, 0.0))))
-    assert out.mode == STAND
-    out = core.tick(robot.input(t + DT, body=Pose(pos, quat_from_rpy(0.0, 0.65, 0.0))))
-    assert out.mode == STAND
-    out = core.tick(robot.input(t + 2 * DT, body=Pose(pos, quat_from_rpy(0.0, 0.76, 0.0))))
-    assert out.mode == ESTOP and "beyond 0.75" in out.reason
+    # Rising from 0.7 rad, levelling to 0.65: the bound follows, 0.75; at 0.76 the e-stop.
+    for k, (pitch, mode) in enumerate([(0.7, STAND), (0.65, STAND), (0.76, ESTOP)]):
+        out = core.tick(robot.input(t + k * DT, body=Pose(pos, quat_from_rpy(0.0, pitch, 0.0))))
+        assert out.mode == mode, (pitch, out.reason)
+    assert "beyond 0.75" in out.reason
 
 
 def test_the_tilt_limit_holds_again_once_the_rise_has_ended():
     robot = PerfectRobot()
     core = ExecutorCore()
-    out, t = run(core, robot, 0.0, 3.0)
-    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    out, t = stood_then_damped(core, robot)
     pos = robot.body.pos.copy()
     out = core.tick(robot.input(t, body=Pose(pos, quat_from_rpy(0.0, 0.7, 0.0))))
     assert out.mode == STAND                       # joints already at standing: a short rise
@@ -190,8 +192,7 @@ def test_sat_down_by_damping_on_four_feet_it_rises_in_place():
     z0 = float(terrain.height(0.3, 0.3)) + robot.body.pos[2]
     robot.body = Pose(np.array([0.3, 0.3, z0]), np.array([1.0, 0, 0, 0]))
     core = ExecutorCore(terrain=terrain)
-    out, t = run(core, robot, 0.0, 3.0)
-    out, t = run(core, robot, t, 0.5, pose_age=1.0)
+    out, t = stood_then_damped(core, robot)
     assert out.mode == DAMP
     feet = feet_world(robot.q, robot.body)
     sat = Pose(robot.body.pos + [0.02, -0.01, -0.06], quat_from_rpy(0.2, -0.15, 0.05))
