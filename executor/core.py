@@ -162,9 +162,13 @@ class StandState(ModeState):
         c = self.core
         if prev in (M.MODE_LIMP, M.MODE_DAMP):       # from the ground: rise; else already up
             c.holding = False
-            # Damping or limp may have sat the robot down beyond the tilt limit: the rise may
+            # Damping may have sat a walking robot down beyond the tilt limit: the rise may
             # level it, so the limit follows the least tilt seen since (ExecutorCore._tilt_limit).
-            c.rise_tilt = tilt_of(inp.body.quat) if inp.body is not None else None
+            # Not from limp (a robot lying or held tilted at start stays e-stopped), nor from
+            # beyond rise_tilt_max (on its side: that is no sitting).
+            tilt = tilt_of(inp.body.quat) if inp.body is not None else math.inf
+            c.rise_tilt = (tilt if prev == M.MODE_DAMP and tilt <= c.cfg.safety.rise_tilt_max
+                           else None)
             # Sat down by damping on four feet: rise where it stands (executor/rise.py); else
             # (lying limp, a foot in the air) by a joint spline to the standing pose.
             c.rise = (rise_in_place(inp.q, inp.body, c.terrain, c.model, c.cfg.gait.com_offset)
@@ -652,13 +656,13 @@ class ExecutorCore:
         return self._finish(control, ran)
 
     def _tilt_limit(self, inp: TickInput) -> float:
-        """The tilt bound of this tick. It guards a robot holding itself up: limp or damped
-        there is nothing to stop. A rise that began beyond the limit (damping sat the robot
-        down tilted) goes on while it levels the body: until the rise ends the bound is the
-        least tilt seen since it began plus a margin (never below the limit), so that the
-        body's sway as it comes level does not stop it."""
+        """The tilt bound of this tick. Damped there is nothing to stop (an e-stop would only
+        latch). A rise from damp that began beyond the limit (damping sat the robot down
+        tilted) goes on while it levels the body: until the rise ends the bound is the least
+        tilt seen since it began plus a margin (never below the limit), so that the body's
+        sway as it comes level does not stop it."""
         sc = self.cfg.safety
-        if self.mode in (M.MODE_LIMP, M.MODE_DAMP):
+        if self.mode == M.MODE_DAMP:
             return math.inf
         rising = self.rise_tilt is not None and not self.holding and (
             self.mode == M.MODE_STAND or (self.mode == M.MODE_HOLD and self.resume == M.MODE_STAND))

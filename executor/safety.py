@@ -27,6 +27,7 @@ class SafetyConfig:
     # A rise from a tilted rest (damping sat the robot down beyond max_tilt) may go on while
     # the tilt stays within this of the least tilt seen since the rise began.
     rise_tilt_margin: float = 0.1
+    rise_tilt_max: float = 1.0      # ... and began within this (measured sittings: 0.2-0.9 rad)
     limit_margin: float = 0.01      # keep set-points this far inside the joint limits, rad
     max_kp: float = 50.0
     max_kd: float = 2.0

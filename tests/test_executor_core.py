@@ -169,6 +169,22 @@ def test_a_rise_that_tilts_the_body_further_is_an_estop():
     assert "beyond 0.75" in out.reason
 
 
+def test_limp_and_tilted_or_damped_on_its_side_it_does_not_rise():
+    """A robot lying or held tilted at start stays e-stopped; one that damping left on its
+    side (beyond rise_tilt_max) does not try to rise from there either."""
+    robot = PerfectRobot(standing_pose() * 0.3)
+    core = ExecutorCore()
+    side = Pose(robot.body.pos, quat_from_rpy(0.9, 0.0, 0.0))
+    out = core.tick(robot.input(0.0, body=side))
+    assert out.mode == ESTOP and "tilt" in out.reason
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = stood_then_damped(core, robot)
+    out = core.tick(robot.input(t, body=Pose(robot.body.pos, quat_from_rpy(1.3, 0.0, 0.0))))
+    out = core.tick(robot.input(t + DT, body=Pose(robot.body.pos, quat_from_rpy(1.3, 0.0, 0.0))))
+    assert out.mode == ESTOP and "tilt" in out.reason
+
+
 def test_the_tilt_limit_holds_again_once_the_rise_has_ended():
     robot = PerfectRobot()
     core = ExecutorCore()
