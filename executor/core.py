@@ -162,17 +162,16 @@ class StandState(ModeState):
         c = self.core
         if prev in (M.MODE_LIMP, M.MODE_DAMP):       # from the ground: rise; else already up
             c.holding = False
-            # Damping may have sat a walking robot down beyond the tilt limit: the rise may
-            # level it, so the limit follows the least tilt seen since (ExecutorCore._tilt_limit).
-            # Not from limp (a robot lying or held tilted at start stays e-stopped), nor from
-            # beyond rise_tilt_max (on its side: that is no sitting).
-            tilt = tilt_of(inp.body.quat) if inp.body is not None else math.inf
-            c.rise_tilt = (tilt if prev == M.MODE_DAMP and tilt <= c.cfg.safety.rise_tilt_max
-                           else None)
             # Sat down by damping on four feet: rise where it stands (executor/rise.py); else
             # (lying limp, a foot in the air) by a joint spline to the standing pose.
             c.rise = (rise_in_place(inp.q, inp.body, c.terrain, c.model, c.cfg.gait.com_offset)
                       if prev == M.MODE_DAMP else None)
+            # Sat down so, maybe beyond the tilt limit: the rise may level it, so the limit
+            # follows the least tilt seen since (ExecutorCore._tilt_limit). Not from limp, nor
+            # with a foot off the ground (lying or held tilted: e-stop as ever), nor beyond
+            # rise_tilt_max (on its side: that is no sitting).
+            tilt = tilt_of(inp.body.quat) if inp.body is not None else math.inf
+            c.rise_tilt = tilt if c.rise is not None and tilt <= c.cfg.safety.rise_tilt_max else None
             c.spline = (None if c.rise is not None else
                         CubicSpline.with_speed(inp.q, standing_pose(), c.cfg.stand_speed))
             c.spline_t0 = inp.t

@@ -136,7 +136,19 @@ def stood_then_damped(core, robot):
     return run(core, robot, t, 0.5, pose_age=1.0)
 
 
-def test_a_rise_from_a_tilted_rest_goes_on_while_it_levels_the_body():
+@pytest.fixture
+def sat_on_four_feet(monkeypatch):
+    """The rise from damp finds the four feet on the ground (how it rises is tested below;
+    here only the tilt limit's part): a rise in place that holds the body for 5 s."""
+    from executor.rise import RiseInPlace
+
+    def rise(q, body, *_a, **_k):
+        feet = feet_world(q, body)
+        return RiseInPlace(feet, feet, body, Pose(body.pos, np.array([1.0, 0, 0, 0])), 0.0, 5.0)
+    monkeypatch.setattr("executor.core.rise_in_place", rise)
+
+
+def test_a_rise_from_a_tilted_rest_goes_on_while_it_levels_the_body(sat_on_four_feet):
     """Damping during a 1 s mocap drop-out can sit the robot down beyond the tilt limit; when
     the pose returns it rises from there (no e-stop at the first fresh pose), and the limit
     comes back once the body is level again."""
@@ -156,7 +168,7 @@ def test_a_rise_from_a_tilted_rest_goes_on_while_it_levels_the_body():
     assert out.mode == ESTOP and "tilt" in out.reason
 
 
-def test_a_rise_that_tilts_the_body_further_is_an_estop():
+def test_a_rise_that_tilts_the_body_further_is_an_estop(sat_on_four_feet):
     robot = PerfectRobot()
     core = ExecutorCore()
     out, t = stood_then_damped(core, robot)
@@ -169,7 +181,7 @@ def test_a_rise_that_tilts_the_body_further_is_an_estop():
     assert "beyond 0.75" in out.reason
 
 
-def test_limp_and_tilted_or_damped_on_its_side_it_does_not_rise():
+def test_limp_and_tilted_or_damped_on_its_side_it_does_not_rise(sat_on_four_feet):
     """A robot lying or held tilted at start stays e-stopped; one that damping left on its
     side (beyond rise_tilt_max) does not try to rise from there either."""
     robot = PerfectRobot(standing_pose() * 0.3)
@@ -185,14 +197,26 @@ def test_limp_and_tilted_or_damped_on_its_side_it_does_not_rise():
     assert out.mode == ESTOP and "tilt" in out.reason
 
 
-def test_the_tilt_limit_holds_again_once_the_rise_has_ended():
+def test_damped_and_tilted_with_a_foot_off_the_ground_it_does_not_rise():
+    """No rise in place (no map here to find the feet on): held or lying tilted, the tilt
+    limit stops it at the first fresh pose, as ever."""
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = stood_then_damped(core, robot)
+    out = core.tick(robot.input(t, body=Pose(robot.body.pos, quat_from_rpy(0.7, 0.0, 0.0))))
+    out = core.tick(robot.input(t + DT, body=Pose(robot.body.pos, quat_from_rpy(0.7, 0.0, 0.0))))
+    assert core.rise is None and out.mode == ESTOP and "beyond 0.50" in out.reason
+
+
+def test_the_tilt_limit_holds_again_once_the_rise_has_ended(sat_on_four_feet):
     robot = PerfectRobot()
     core = ExecutorCore()
     out, t = stood_then_damped(core, robot)
     pos = robot.body.pos.copy()
     out = core.tick(robot.input(t, body=Pose(pos, quat_from_rpy(0.0, 0.7, 0.0))))
-    assert out.mode == STAND                       # joints already at standing: a short rise
-    out, t = run(core, robot, t + DT, 2.0)
+    assert out.mode == STAND
+    robot.apply(out)                                # the body where the rise puts it
+    out, t = run(core, robot, t + DT, 6.0)          # the rise (5 s) levels it and ends
     assert core.holding and out.mode == STAND
     out = core.tick(robot.input(t, body=Pose(pos, quat_from_rpy(0.0, 0.55, 0.0))))
     assert out.mode == ESTOP and "beyond 0.50" in out.reason
