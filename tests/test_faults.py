@@ -7,8 +7,9 @@ before the fault. The mocap drop-outs and the kills of the planner and the mocap
 share one stack, one after the other (each measured up to the next). CAN loss runs at 5 and
 10 %: 1 % is in the full table (`trajlib faults --only "CAN loss 1"`), bounded by 5 %.
 
-The log: read to its end, nothing lost on the way (a second listener on the bus saw every
-JOINT_COMMAND before the fault), and lcm-logger's own losses bounded: with normal scheduling
+The log: read to its end, nothing lost on the way (a JOINT_COMMAND missing from it before
+the fault must have reached a second listener on the bus: sent, and lost by the recorder),
+and lcm-logger's own losses bounded: with normal scheduling
 on the shared 2-core machine it lost 2-47 of about 700 commands in some runs that the other
 listener all received; under SCHED_FIFO (config/sim.toml's RT_PRIORITY) none in the runs
 measured (docs/results.md, "Faults"). The table reports them exactly.
@@ -35,8 +36,12 @@ def explain(row):
 def assert_log(row):
     c = row.check
     assert c is not None and c.readable, explain(row)
-    assert row.details.get("missing_at_second_listener") == 0, explain(row)
     assert c.lost_before_fault <= LOGGER_LOSS_BOUND * max(1, c.commands_before_fault), explain(row)
+    # Commands missing from the recording were sent: the second listener got them (the
+    # recorder lost them). The listener is the test's own process, with normal scheduling:
+    # starved on a loaded machine it can miss some itself, which says nothing of the stack.
+    if c.lost_before_fault:
+        assert row.details.get("missing_at_second_listener") == 0, explain(row)
 
 
 @pytest.fixture(scope="module")
