@@ -259,6 +259,8 @@ class CrawlGait:
         self.body = None
         self.steps_done = 0
         self._step = None                # the step under way (dict), or None when idle
+        self._ahead = None               # background: the next step, planned between ticks
+        self._restarts = 0               # start() calls: a step planned before one is void
         self._seq_pos = 0
         self.ik_failures = 0
         self.aborts = 0                  # swings cut short because the body was tipping
@@ -274,6 +276,8 @@ class CrawlGait:
         f = stance_frame(self.footholds)
         self.ref = np.array([f.x, f.y, f.yaw])   # where the stance should be
         self._t_idle = t
+        self._ahead = None
+        self._restarts += 1
 
     def set_velocity(self, vx: float, vy: float, yaw_rate: float):
         self.velocity = np.array([vx, vy, yaw_rate], float)
@@ -318,7 +322,9 @@ class CrawlGait:
         """Steps planned and not finished (the one under way included)."""
         return int(self._step is not None)
 
-    #: The crawl plans each step in the tick that starts it; nothing to do between ticks.
+    #: False: the crawl plans each step in the tick that starts it. True (the executor's
+    #: planning thread, the harness): plan_ahead plans it between ticks, from the stance the
+    #: last tick saw, and the tick that starts it takes it.
     background = False
 
     #: Called at safe points of step planning (between body-place candidates): the process
@@ -327,7 +333,16 @@ class CrawlGait:
     yield_point = staticmethod(lambda: None)
 
     def plan_ahead(self, now=None, max_steps: int = 8) -> int:
-        return 0
+        """With `background`: when the crawl is idle and wants to move, plan the next step
+        (the tick that starts it only takes it). Returns how many steps it planned (0 or 1)."""
+        if not self.background or self._step is not None or self._ahead is not None \
+                or self.footholds is None or not self.wants_to_move():
+            return 0
+        restarts, velocity = self._restarts, self.velocity.copy()
+        plan = self._make_step(0.0)
+        plan.update(restarts=restarts, velocity=velocity)
+        self._ahead = plan
+        return 1
 
     def wants_to_move(self) -> bool:
         return bool(self.queue) or bool(np.any(np.abs(self.velocity) > 1e-4))
@@ -338,11 +353,6 @@ class CrawlGait:
         seq = CRAWL_SEQUENCE if self.velocity[0] >= 0 else CRAWL_SEQUENCE[::-1]
         leg = seq[self._seq_pos % 4]
         return leg
-
-    def _teleop_target(self, leg: int) -> np.ndarray:
-        target, self.ref = self._stride_target(leg, self.footholds, self.ref, self._moving_steps,
-                                               self.cfg.step_time)
-        return target
 
     def _stride_target(self, leg: int, footholds, ref, moving_steps: int, step_time: float, max_stride=None):
         """The foothold of `leg` under teleoperation, and the reference stance advanced by one
@@ -522,32 +532,59 @@ class CrawlGait:
         return float(max(top + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance)
 
     def _plan_step(self, t: float):
+        self._adopt(self._make_step(t), t)
+
+    def _make_step(self, t: float) -> dict:
+        """The next step from the stance as it is, the feet taken where they were measured
+        (within 3 cm): the step and what taking it changes (footholds, reference, queue);
+        nothing of the crawl changes here (the planning thread calls it beside the ticks)."""
+        footholds = self.footholds.copy()
         m = getattr(self, "_measured", None)
         if m is not None:
-            close = np.linalg.norm(m - self.footholds, axis=1) < 0.03
-            self.footholds[close] = m[close]
-        if self.queue:
-            leg, target = self.queue.popleft()
+            close = np.linalg.norm(m - footholds, axis=1) < 0.03
+            footholds[close] = m[close]
+        queued = self.queue[0] if self.queue else None
+        if queued is not None:
+            leg, target = queued
+            ref = self.ref
         else:
             leg = self._next_leg()
-            target = self._teleop_target(leg)
+            target, ref = self._stride_target(leg, footholds, self.ref, self._moving_steps, self.cfg.step_time)
         stance = [i for i in range(4) if i != leg]
-        after = self.footholds.copy()
+        after = footholds.copy()
         after[leg] = target
-        start = self.footholds[leg].copy()
+        start = footholds[leg].copy()
         z_clear = self._clearance_height(start, target)
         apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
-        body_to = self._body_target(stance, after, apex)
+        body_to = self._body_target(stance, after, apex, footholds=footholds, ref_yaw=ref[2])
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
         # And the body's acceleration moves the zero-moment point away from the centre of
         # mass by a h / g: a minimum-jerk shift of d in T peaks at 5.77 d / T^2, so T is long
         # enough to keep that within shift_zmp of the static place (the margin is static).
         d = float(np.hypot(*(body_to.pos[:2] - self.body.pos[:2])))
-        h = max(float(body_to.pos[2] - np.mean(self.footholds[:, 2])), 0.05)
+        h = max(float(body_to.pos[2] - np.mean(footholds[:, 2])), 0.05)
         t_zmp = np.sqrt(5.77 * d * h / (9.81 * self.cfg.shift_zmp)) if self.cfg.shift_zmp > 0 else 0.0
         t_shift = max(self.cfg.shift_time, d / self.cfg.shift_speed, t_zmp)
-        self._step = dict(leg=leg, t0=t, t_shift=t_shift, start=start, target=target, z_clear=z_clear,
-                          body_from=self.body, body_to=body_to, stance=stance)
+        step = dict(leg=leg, t0=t, t_shift=t_shift, start=start, target=target, z_clear=z_clear,
+                    body_from=self.body, body_to=body_to, stance=stance)
+        return dict(step=step, footholds=footholds, ref=ref, queued=queued)
+
+    def _adopt(self, plan: dict, t: float) -> None:
+        if plan["queued"] is not None:
+            self.queue.popleft()
+        self.footholds, self.ref = plan["footholds"], plan["ref"]
+        self._step = dict(plan["step"], t0=t)
+
+    def _take_ahead(self, t: float) -> None:
+        """Background: start the step planned between ticks, if it was planned from this
+        stance, this command and this queue; else drop it (the next plan_ahead plans again)."""
+        plan, self._ahead = self._ahead, None
+        if plan is None or plan["restarts"] != self._restarts \
+                or not np.array_equal(plan["velocity"], self.velocity) \
+                or (plan["queued"] is not None and not (self.queue and self.queue[0] is plan["queued"])) \
+                or (plan["queued"] is None and self.queue):
+            return
+        self._adopt(plan, t)
 
     # -------------------------------------------------------- output
 
@@ -585,7 +622,10 @@ class CrawlGait:
     def update(self, t: float) -> GaitOutput:
         cfg = self.cfg
         if self._step is None and self.wants_to_move():
-            self._plan_step(t)
+            if self.background:
+                self._take_ahead(t)
+            else:
+                self._plan_step(t)
         elif self._step is None:
             self._moving_steps = 0
         st = self._step

@@ -90,3 +90,51 @@ def test_unreachable_foot_targets_give_continuous_joint_targets():
             assert np.abs(q - prev).max() < 0.1, (k, prev, q)     # the knee at full stretch moves fastest
         prev = q
     assert clipped > 20 and out_of_reach > 20          # both fallbacks were exercised
+
+
+def _crawl_at_rest():
+    m = load_model()
+    g = CrawlGait(terrain=flat_board(), model=m)
+    body = Pose.from_xyz_yaw(0.1, 0.305, 0.145, 0.0)
+    feet = feet_world(standing_pose(), body, m)
+    feet[:, 2] = m.foot_radius
+    g.start(feet, body, 0.0)
+    return g, feet, body
+
+
+def test_planned_between_ticks_the_crawl_takes_the_step_the_tick_would_have_planned():
+    """Background planning (the executor's planning thread): plan_ahead plans the next step
+    from the same stance, the tick that starts it takes it; the step is the one the tick
+    would have planned itself."""
+    g, _, _ = _crawl_at_rest()
+    ref, _, _ = _crawl_at_rest()
+    for c in (g, ref):
+        c.set_velocity(0.06, 0.0, 0.0)
+    g.background = True
+    assert g.update(0.0).phase == "idle"          # nothing planned yet: a tick of waiting
+    assert g.plan_ahead() == 1 and g.plan_ahead() == 0
+    out, want = g.update(0.01), ref.update(0.01)
+    assert out.phase == want.phase == "shift"
+    for key in ("leg", "t0", "t_shift", "z_clear"):
+        assert g._step[key] == ref._step[key], key
+    np.testing.assert_array_equal(g._step["target"], ref._step["target"])
+    np.testing.assert_array_equal(g._step["body_to"].pos, ref._step["body_to"].pos)
+    np.testing.assert_array_equal(g.ref, ref.ref)
+
+
+def test_a_step_planned_ahead_is_dropped_when_the_command_or_the_stance_changed():
+    g, feet, body = _crawl_at_rest()
+    g.background = True
+    g.set_velocity(0.06, 0.0, 0.0)
+    assert g.plan_ahead() == 1
+    g.set_velocity(0.0, 0.06, 0.0)                # the operator turned the stick meanwhile
+    assert g.update(0.01).phase == "idle" and g._ahead is None
+    assert g.plan_ahead() == 1
+    g.start(feet, body, 0.02)                     # the stance was taken again (a stand)
+    assert g.update(0.03).phase == "idle"
+    g.add_footholds([(1, feet[1] + [0.03, 0.0, 0.0])])
+    assert g.plan_ahead() == 1 and g._ahead["queued"] is not None
+    g.queue.clear()                               # a new plan replaced the queue meanwhile
+    g.set_velocity(0.0, 0.0, 0.0)
+    g.queue.append((1, feet[1] + [0.02, 0.0, 0.0]))
+    assert g.update(0.04).phase == "idle" and len(g.queue) == 1

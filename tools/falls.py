@@ -17,7 +17,7 @@ SPEC is a terrain spec (common.terrain.load_terrain) whose items may also be fre
 `rocks:SEED[:N_ROCKS]`, `logs:SEED[:N_LOGS]`, `steps:SEED` (common/terrain/boards.py).
 A diagnostic tool: it reads the simulator's world, which the stack never does.
 
-The step-by-step crawl (CrawlGait) is followed plan by plan (its `_plan_step` is wrapped). A
+The step-by-step crawl (CrawlGait) is followed plan by plan (its `_adopt` is wrapped). A
 gait with its own `update` (executor/flow.py) is followed from its outputs instead: a step
 begins when a leg starts to swing and its foothold is the swing's last target, so the
 touchdown time is measured against the swing's end (an early contact reads as on time;
@@ -235,14 +235,15 @@ def watch(spec, terrain_dir=None, vx=0.06, latency=None, seconds=90.0, start_y=N
     knees = np.array([3 * i + 2 for i in range(4)])
     steps: list[StepRecord] = []
 
-    # The crawl plans each step in _plan_step (hooked here); a gait with its own update
-    # (executor/flow.py) is followed from its outputs instead (_generic_step).
+    # The crawl starts each step in _adopt (hooked here: planned in the tick or between
+    # ticks); a gait with its own update (executor/flow.py) is followed from its outputs
+    # instead (_generic_step).
     from executor.gait import CrawlGait
     generic = type(g).update is not CrawlGait.update
-    plan = g._plan_step
+    adopt = g._adopt
 
-    def plan_step(t):
-        plan(t)
+    def plan_step(plan, t):
+        adopt(plan, t)
         st = g._step
         off = h.sim.time - t
         cfgg = g.cfg
@@ -254,7 +255,7 @@ def watch(spec, terrain_dir=None, vx=0.06, latency=None, seconds=90.0, start_y=N
         steps.append(StepRecord(len(steps), st["leg"], h.sim.time, off + t_lift, off + t_lift + cfgg.swing_time,
                                 np.asarray(st["start"], float).copy(), tgt, terms,
                                 np.asarray(quat_to_rpy(st["body_to"].quat))[:2], s.foot_pos.copy()))
-    g._plan_step = plan_step
+    g._adopt = plan_step
 
     ik_legs: dict = {}
     jt = g.joint_targets
