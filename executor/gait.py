@@ -48,6 +48,11 @@ _BELLY = np.array([(x, y) for x in np.linspace(-0.12, 0.12, 7) for y in (-0.04, 
 
 @dataclass(frozen=True)
 class GaitConfig:
+    # The crawl plans its next step between ticks (with a planning thread: the process, the
+    # harness) instead of in the tick that starts it: real-time compute p99 3.5 -> 1.3 ms.
+    # Off by default: the thread's timing then decides which tick's measured feet the step
+    # is planned from, so `trajlib replay` no longer gives the recorded commands.
+    plan_between_ticks: bool = False
     shift_time: float = 0.33          # shortest body shift
     shift_speed: float = 0.15         # m/s mean: longer shifts take longer
     shift_zmp: float = 0.01           # m: peak zero-moment-point excursion of a shift (0: off)
@@ -322,9 +327,10 @@ class CrawlGait:
         """Steps planned and not finished (the one under way included)."""
         return int(self._step is not None)
 
-    #: False: the crawl plans each step in the tick that starts it. True (the executor's
-    #: planning thread, the harness): plan_ahead plans it between ticks, from the stance the
-    #: last tick saw, and the tick that starts it takes it.
+    #: True: somebody calls plan_ahead between ticks (the executor's planning thread, the
+    #: harness). With GaitConfig.plan_between_ticks the crawl then plans each step there,
+    #: from the stance the last tick saw, and the tick that starts it takes it; else it plans
+    #: each step in the tick that starts it.
     background = False
 
     #: Called at safe points of step planning (between body-place candidates): the process
@@ -335,7 +341,7 @@ class CrawlGait:
     def plan_ahead(self, now=None, max_steps: int = 8) -> int:
         """With `background`: when the crawl is idle and wants to move, plan the next step
         (the tick that starts it only takes it). Returns how many steps it planned (0 or 1)."""
-        if not self.background or self._step is not None or self._ahead is not None \
+        if not self._ahead_planning() or self._step is not None or self._ahead is not None \
                 or self.footholds is None or not self.wants_to_move():
             return 0
         restarts, velocity = self._restarts, self.velocity.copy()
@@ -346,6 +352,9 @@ class CrawlGait:
 
     def wants_to_move(self) -> bool:
         return bool(self.queue) or bool(np.any(np.abs(self.velocity) > 1e-4))
+
+    def _ahead_planning(self) -> bool:
+        return self.background and self.cfg.plan_between_ticks
 
     # -------------------------------------------------------- planning
 
@@ -622,7 +631,7 @@ class CrawlGait:
     def update(self, t: float) -> GaitOutput:
         cfg = self.cfg
         if self._step is None and self.wants_to_move():
-            if self.background:
+            if self._ahead_planning():
                 self._take_ahead(t)
             else:
                 self._plan_step(t)

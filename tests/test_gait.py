@@ -93,8 +93,9 @@ def test_unreachable_foot_targets_give_continuous_joint_targets():
 
 
 def _crawl_at_rest():
+    from executor.gait import GaitConfig
     m = load_model()
-    g = CrawlGait(terrain=flat_board(), model=m)
+    g = CrawlGait(GaitConfig(plan_between_ticks=True), terrain=flat_board(), model=m)
     body = Pose.from_xyz_yaw(0.1, 0.305, 0.145, 0.0)
     feet = feet_world(standing_pose(), body, m)
     feet[:, 2] = m.foot_radius
