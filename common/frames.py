@@ -117,6 +117,12 @@ def quat_to_rpy(q):
     return np.array([roll, pitch, yaw])
 
 
+def tilt_of(q) -> float:
+    """The larger of |roll| and |pitch| of a quaternion, rad: what a tilt limit bounds."""
+    roll, pitch, _ = quat_to_rpy(q)
+    return max(abs(roll), abs(pitch))
+
+
 def rot_z(yaw):
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

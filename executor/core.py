@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.frames import Pose, quat_from_rpy, quat_to_rpy
+from common.frames import Pose, quat_from_rpy, quat_to_rpy, tilt_of
 from common.kinematics import feet_world
 from common.model import load_model, standing_pose
 from lcmtypes import executor_status_t, joint_command_t
@@ -32,7 +32,7 @@ from .playback import IntegralController, PlaybackConfig, Transition, pose_error
 from .policy import Choice, NearestStepPolicy
 from .rise import rise_in_place
 from .statics import gravity_torques
-from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action, tilt_of
+from .safety import JointCommand, SafetyConfig, post_check, pre_check, stale_action
 from .spline import CubicSpline
 
 M = executor_status_t

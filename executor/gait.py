@@ -239,7 +239,9 @@ def _min_jerk(s: float) -> float:
     return s ** 3 * (10.0 + s * (-15.0 + 6.0 * s))
 
 
-def _lerp_pose(a: Pose, b: Pose, s: float) -> Pose:
+def lerp_pose_rpy(a: Pose, b: Pose, s: float) -> Pose:
+    """The pose a fraction s of the way from a to b: position linear, roll, pitch and yaw each
+    by the shorter way (playback.lerp_pose interpolates the quaternion instead)."""
     ra, rb = quat_to_rpy(a.quat), quat_to_rpy(b.quat)
     d = wrap_angle(rb - ra)
     r = ra + s * d
@@ -649,7 +651,7 @@ class CrawlGait:
         done = False
         t_shift = st["t_shift"]
         if tau < t_shift:
-            self.body = _lerp_pose(st["body_from"], st["body_to"], float(min_jerk(tau / t_shift)))
+            self.body = lerp_pose_rpy(st["body_from"], st["body_to"], float(min_jerk(tau / t_shift)))
         t_lift = t_shift * (1.0 - cfg.lift_overlap)
         if tau < t_lift:
             phase = "shift"

@@ -17,11 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.errors import KinematicsError
-from common.frames import Pose, quat_from_rpy, quat_to_rpy, stance_frame
-from common.kinematics import feet_body, feet_world, leg_ik
+from common.frames import Pose, quat_from_rpy, stance_frame, tilt_of
+from common.kinematics import feet_body, feet_world, ik_world
 from common.model import RobotModel, standing_pose
 from common.footholds import terrain_height
 
+from .gait import lerp_pose_rpy
 from .spline import min_jerk
 
 ON_GROUND = 0.03        # m: a foot this near the map's ground (plus its radius) stands on it
@@ -49,20 +50,15 @@ class RiseInPlace:
         return self.feet_from + self._s(tau, 0.0, self.t_down) * (self.feet - self.feet_from)
 
     def body_at(self, tau: float) -> Pose:
-        s = self._s(tau, self.t_down, self.duration)
-        ra, rb = quat_to_rpy(self.start.quat), quat_to_rpy(self.target.quat)
-        d = (rb - ra + np.pi) % (2 * np.pi) - np.pi
-        return Pose(self.start.pos + s * (self.target.pos - self.start.pos), quat_from_rpy(*(ra + s * d)))
+        return lerp_pose_rpy(self.start, self.target, self._s(tau, self.t_down, self.duration))
 
     def done(self, tau: float) -> bool:
         return tau >= self.t_down + self.duration
 
 
 def _reachable(model: RobotModel, body: Pose, feet) -> bool:
-    local = body.apply_inverse(feet)
     try:
-        for leg in range(4):
-            leg_ik(leg, local[leg], model)
+        ik_world(feet, body, model)
     except KinematicsError:
         return False
     return True
@@ -94,7 +90,7 @@ def rise_in_place(q, body: Pose, terrain, model: RobotModel, com_offset=(0.0, 0.
             break
     else:
         return None
-    tilt = np.abs(quat_to_rpy(body.quat)[:2]).max()
+    tilt = tilt_of(body.quat)
     duration = max(MIN_TIME, float(np.linalg.norm(target.pos - body.pos)) / SPEED, tilt / TURN_RATE)
     return RiseInPlace(measured, feet, Pose(np.asarray(body.pos, float).copy(), np.asarray(body.quat, float).copy()),
                        target, t_down, duration)

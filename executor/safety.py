@@ -40,12 +40,6 @@ class Verdict:
     reason: str = ""
 
 
-def tilt_of(quat) -> float:
-    """The larger of |roll| and |pitch|, rad: what the tilt limit bounds."""
-    roll, pitch, _ = quat_to_rpy(quat)
-    return max(abs(roll), abs(pitch))
-
-
 def pre_check(cfg: SafetyConfig, joint_age: float, pose_age: float, pose_valid: bool,
               quat, estop: bool, estop_reason: str = "", tilt_limit: float | None = None) -> Verdict:
     """tilt_limit: the bound on roll and pitch this tick (default cfg.max_tilt; inf: none,

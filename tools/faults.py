@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from common.bus import Bus, Latest, now_utime
-from common.frames import quat_to_rpy
+from common.frames import tilt_of
 from lcmtypes import executor_status_t, joint_state_t
 
 from .launch import Launcher
@@ -364,7 +364,7 @@ def body_after(ev, t0):
     if not sim:
         return math.nan, math.nan, math.nan
     vz = min(m.vel[2] for _, m in sim)
-    tilt = max(float(np.max(np.abs(quat_to_rpy(np.array(m.quat))[:2]))) for _, m in sim)
+    tilt = max(tilt_of(m.quat) for _, m in sim)
     return max(0.0, -vz), tilt, min(m.pos[2] for _, m in sim)
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import lcmtypes
-from common.frames import quat_to_rpy
+from common.frames import tilt_of
 from common.status import TILT_REASON
 
 TYPES = {
@@ -71,14 +71,14 @@ def summarise(events: dict, terrain=None, walk_mode: int = 2) -> WalkSummary:
         t = np.array([e[0] for e in sim]) * 1e-6
         body = np.array([m.pos for _, m in sim])
         feet = np.array([m.foot_pos for _, m in sim])
-        tilt = np.array([np.max(np.abs(quat_to_rpy(m.quat)[:2])) for _, m in sim])
+        tilt = np.array([tilt_of(m.quat) for _, m in sim])
         contact = np.array([m.contact for _, m in sim])
     else:
         poses = events.get("BODY_POSE", [])
         t = np.array([e[0] for e in poses]) * 1e-6
         body = np.array([m.pos for _, m in poses]).reshape(-1, 3)
         feet = np.zeros((len(poses), 4, 3))
-        tilt = np.array([np.max(np.abs(quat_to_rpy(m.quat)[:2])) for _, m in poses])
+        tilt = np.array([tilt_of(m.quat) for _, m in poses])
         contact = np.ones((len(poses), 4), bool)
     modes = defaultdict(float)
     transitions, last = [], None
