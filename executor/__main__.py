@@ -148,7 +148,7 @@ class Shell:
             if self.inputs.receive(channel, msg, t) is None and channel in SOURCES:
                 self._sources[channel] = (msg.utime, t)
 
-    def _input(self, t: float) -> TickInput:
+    def tick_input(self, t: float) -> TickInput:
         with self._lock:
             self.tick_sources = dict(self._sources)
             return self.inputs.tick_input(t)
@@ -169,7 +169,7 @@ class Shell:
         if self._stats is None or self.loop.ticks - self._stats_tick >= self.shell_cfg.rate:
             self._stats, self._stats_tick = self.loop.stats(), self.loop.ticks
 
-    def _publish_status(self, out, inp):
+    def publish_status(self, out, inp):
         if self._stats is None:
             self._refresh_stats()
         s = self._stats
@@ -251,7 +251,7 @@ class Shell:
                 last_mode = out.mode
             self._report(t, out)
             if self.loop.ticks % every == 0:
-                self._publish_status(out, inp)
+                self.publish_status(out, inp)
         self._shutdown()
         s = self.loop.stats()
         log.info("stopped after %d ticks: %d late, %d overruns, period error p99 %.2f ms (max %.2f), "
@@ -263,7 +263,7 @@ class Shell:
         """One tick: the input from the latest messages, the core's output. Never raises: a
         failure outside the core's own guard (building the input) damps the same way."""
         try:
-            inp = self._input(t)
+            inp = self.tick_input(t)
         except Exception as e:          # a bad value must not end the loop
             return None, self.core.fail(f"tick input failed: {type(e).__name__}: {e}")
         return inp, self.core.tick(inp)

@@ -81,7 +81,7 @@ _REF_FIELDS = ("t0", "t_ds", "t_ds_planned", "t_end", "zmp_from", "zmp_in", "zmp
 
 
 def _ref_key(plans, rest_zmp) -> tuple:
-    """Everything the ZMP reference timeline is made of (FlowGait._zmp_ref)."""
+    """Everything the ZMP reference timeline is made of (FlowGait.zmp_ref)."""
     return (tuple((p["t0"], p["t_ds"], p["t_ds_planned"], p["t_end"], *p["zmp_from"], *p["zmp_in"], *p["zmp"])
                   for p in plans), tuple(rest_zmp))
 
@@ -97,11 +97,12 @@ class FlowGait(CrawlGait):
         self._gains = preview_gains(float(config.body_height), float(config.preview_horizon),
                                     float(config.preview_r))
         self.background = False          # True: somebody else calls plan_ahead between ticks
+        self.prepare_ahead = True        # background: also compute the tick's lift gate and ZMP reference
         self._lock = threading.Lock()
-        self._plans: deque = deque()
+        self.plans: deque = deque()
         self._gen = 0                    # bumped whenever the plans ahead are dropped
-        self._x = np.zeros((3, 2))       # preview state: COM position, velocity, acceleration
-        self._t = 0.0
+        self.preview = np.zeros((3, 2))       # preview state: COM position, velocity, acceleration
+        self.preview_t = 0.0
         self.replans = 0                 # plans dropped because the stance was not as predicted
         self._t_in, self.gait_time = None, 0.0
         self._pred = None                # the state after the last planned step (None: not started)
@@ -127,12 +128,12 @@ class FlowGait(CrawlGait):
         com = self._com_of(body)
         with self._lock:
             self._gen += 1
-            self._plans.clear()
-            self._x = np.zeros((3, 2))
-            self._x[0] = com
-            self._t = t
+            self.plans.clear()
+            self.preview = np.zeros((3, 2))
+            self.preview[0] = com
+            self.preview_t = t
             rpy = quat_to_rpy(self.body.quat)
-            self._rest = dict(zmp=com, z=float(self.body.pos[2]), pitch=float(rpy[1]), yaw=float(rpy[2]))
+            self.rest = dict(zmp=com, z=float(self.body.pos[2]), pitch=float(rpy[1]), yaw=float(rpy[2]))
             self._pred = self._state_now(t)
         self._planned_v = self.velocity.copy()
 
@@ -142,18 +143,18 @@ class FlowGait(CrawlGait):
     def _state_now(self, t: float) -> dict:
         """What the next step is planned from when nothing is planned: the stance as it is."""
         return dict(feet=self.footholds.copy(), ref=self.ref.copy(), seq=self._seq_pos, moving=self._moving_steps,
-                    t_end=t, queued=0, **self._rest)
+                    t_end=t, queued=0, **self.rest)
 
     @property
     def planned(self) -> int:
-        return len(self._plans)
+        return len(self.plans)
 
     @property
     def idle(self) -> bool:
-        if self._plans:
+        if self.plans:
             return False
         # Nothing planned: idle once the body has come to rest over its last place.
-        return bool(np.all(np.abs(self._x[1]) < 2e-3) and np.hypot(*(self._x[0] - self._rest["zmp"])) < 3e-3)
+        return bool(np.all(np.abs(self.preview[1]) < 2e-3) and np.hypot(*(self.preview[0] - self.rest["zmp"])) < 3e-3)
 
     # -------------------------------------------------------- planning ahead
 
@@ -163,6 +164,8 @@ class FlowGait(CrawlGait):
         steps it added. Called between ticks (background), it also does ahead what the
         next tick would compute itself (the lift gate, the ZMP reference timeline)."""
         if not self.background:
+            return self._plan_steps(now, max_steps)
+        if not self.prepare_ahead:
             return self._plan_steps(now, max_steps)
         self._prepare_gate()
         added = self._plan_steps(now, max_steps)
@@ -175,14 +178,14 @@ class FlowGait(CrawlGait):
             with self._lock:
                 if self._pred is None:
                     return added
-                now_t = self._t if now is None else now
+                now_t = self.preview_t if now is None else now
                 pred, gen = dict(self._pred), self._gen
                 horizon = now_t + self.cfg.preview_horizon + self.cfg.lookahead
                 if pred["t_end"] >= horizon or not self._wants_more(pred):
                     return added
-                first = not self._plans
+                first = not self.plans
             self.yield_point()
-            plan, nxt = self._plan_next(pred, now_t, first)
+            plan, nxt = self.plan_next(pred, now_t, first)
             with self._lock:
                 if gen != self._gen:                  # dropped meanwhile: start again
                     continue
@@ -191,7 +194,7 @@ class FlowGait(CrawlGait):
                     plan["t0"] += late
                     plan["t_end"] += late
                     nxt["t_end"] += late
-                self._plans.append(plan)
+                self.plans.append(plan)
                 self._pred = nxt
                 added += 1
         return added
@@ -210,7 +213,7 @@ class FlowGait(CrawlGait):
         res = h - _ROUGH_FIT @ h
         return float(np.percentile(res, 90) - np.percentile(res, 10))
 
-    def _plan_next(self, pred: dict, now: float, first: bool):
+    def plan_next(self, pred: dict, now: float, first: bool):
         """One step planned from the predicted state `pred`: the plan and the state after it."""
         cfg = self.cfg
         feet = pred["feet"]
@@ -284,27 +287,27 @@ class FlowGait(CrawlGait):
     def _drop_after(self, k: int):
         """Forget the plans after the k-th (0: the step under way, -1: all) and plan again
         from the stance as it is then. Lock held."""
-        while len(self._plans) > k + 1:
-            self._plans.pop()
+        while len(self.plans) > k + 1:
+            self.plans.pop()
         self._gen += 1
-        if not self._plans:
-            self._pred = self._state_now(self._t)
+        if not self.plans:
+            self._pred = self._state_now(self.preview_t)
             return
-        p = self._plans[-1]
+        p = self.plans[-1]
         before = p["state_before"]
         after = self.footholds.copy()
         after[p["leg"]] = p["target"]
         self._pred = dict(feet=after, ref=p["ref_after"].copy(), seq=before["seq"] + (0 if p["queued"] else 1),
-                          moving=before["moving"] + 1, t_end=p["t_end"], queued=sum(q["queued"] for q in self._plans),
+                          moving=before["moving"] + 1, t_end=p["t_end"], queued=sum(q["queued"] for q in self.plans),
                           zmp=p["zmp"], z=p["z"], pitch=p["pitch"], yaw=p["yaw"])
 
     # -------------------------------------------------------- the tick
 
-    def _zmp_ref(self, times: np.ndarray, plans=None, rest_zmp=None) -> np.ndarray:
+    def zmp_ref(self, times: np.ndarray, plans=None, rest_zmp=None) -> np.ndarray:
         """The ZMP reference at `times` (ascending) from the plans (lock held), or from
         `plans` and `rest_zmp` (copies of what they would be)."""
-        plans = self._plans if plans is None else plans
-        rest_zmp = self._rest["zmp"] if rest_zmp is None else rest_zmp
+        plans = self.plans if plans is None else plans
+        rest_zmp = self.rest["zmp"] if rest_zmp is None else rest_zmp
         out = np.empty((len(times), 2))
         out[:] = rest_zmp if not plans else plans[-1]["zmp"]
         # Each phase takes the times before its end not taken by an earlier one: with the
@@ -332,15 +335,15 @@ class FlowGait(CrawlGait):
         """The ZMP reference at the next n ticks, from a timeline sampled once for as long as
         the plans stay as they are (lock held). A new one is mostly sampled ahead already,
         by plan_ahead (_prepare_ref)."""
-        key = _ref_key(self._plans, self._rest["zmp"])
+        key = _ref_key(self.plans, self.rest["zmp"])
         c = self._ref_cache
-        k = 0 if c is None else int(round((self._t - c[1]) / DT))
+        k = 0 if c is None else int(round((self.preview_t - c[1]) / DT))
         if c is None or c[0] != key or k < 0 or k + n + 1 > len(c[2]):
             ahead = self._ref_ahead.get(key)
-            if ahead is not None and ahead[0] == self._t and len(ahead[1]) == 3 * n + 1:
-                c = self._ref_cache = (key, self._t, ahead[1])
+            if ahead is not None and ahead[0] == self.preview_t and len(ahead[1]) == 3 * n + 1:
+                c = self._ref_cache = (key, self.preview_t, ahead[1])
             else:
-                c = self._ref_cache = (key, self._t, self._zmp_ref(self._t + DT * np.arange(0, 3 * n + 1)))
+                c = self._ref_cache = (key, self.preview_t, self.zmp_ref(self.preview_t + DT * np.arange(0, 3 * n + 1)))
             k = 0
         return c[2][k + 1:k + n + 1]
 
@@ -355,71 +358,71 @@ class FlowGait(CrawlGait):
         with self._lock:
             if self._pred is None:               # not started
                 return
-            t, c, ahead = self._t, self._ref_cache, self._ref_ahead
-            key = _ref_key(self._plans, self._rest["zmp"])
+            t, c, ahead = self.preview_t, self._ref_cache, self._ref_ahead
+            key = _ref_key(self.plans, self.rest["zmp"])
             k = 0 if c is None else round((t - c[1]) / DT)
             now = c is None or c[0] != key or k < 0 or k + n + 1 > len(c[2])
             # _finish: the step goes, its place becomes the rest.
-            end = len(self._plans) >= 2 and self._plans[0]["t_end"] <= self.gait_time + 2 * DT
-            end_key = _ref_key(list(self._plans)[1:], self._plans[0]["zmp"]) if end else None
+            end = len(self.plans) >= 2 and self.plans[0]["t_end"] <= self.gait_time + 2 * DT
+            end_key = _ref_key(list(self.plans)[1:], self.plans[0]["zmp"]) if end else None
             if all(kk is None or (ahead.get(kk) or (None,))[0] == t for kk in (key if now else None, end_key)):
                 return                           # nothing to do, or done already for this t
             plans = [{f: (np.array(p[f], float) if f.startswith("zmp") else p[f]) for f in _REF_FIELDS}
-                     for p in self._plans]
-            rest = np.array(self._rest["zmp"], float)
+                     for p in self.plans]
+            rest = np.array(self.rest["zmp"], float)
         wanted = []
         if now:
             wanted.append((key, plans, rest))
         if end:
             wanted.append((end_key, plans[1:], plans[0]["zmp"]))
         times = t + DT * np.arange(0, 3 * n + 1)
-        ready = {kk: (t, self._zmp_ref(times, ps, r)) for kk, ps, r in wanted}
+        ready = {kk: (t, self.zmp_ref(times, ps, r)) for kk, ps, r in wanted}
         with self._lock:
             self._ref_ahead = ready
 
     def _advance_preview(self, t: float):
         A, B, C, K, f = self._gains
-        n = int(round((t - self._t) / DT))
+        n = int(round((t - self.preview_t) / DT))
         if n <= 0:
             return
         if n > 20:                        # a long gap (a hold): jump, do not integrate it all
-            self._t = t - 20 * DT
+            self.preview_t = t - 20 * DT
             n = 20
         for _ in range(n):
             ref = self._ref_window(len(f))
             # Relative to the COM: the truncated preview's gains do not sum to the feedback
             # gain exactly, and in absolute coordinates that would leave an offset that grows
             # with the distance from the origin.
-            x = self._x.copy()
+            x = self.preview.copy()
             c = x[0].copy()
             x[0] = 0.0
             u = -(K @ x)[0] + f @ (ref - c)
-            self._x = A @ self._x + B * u[None, :]
-            self._t += DT
+            self.preview = A @ self.preview + B * u[None, :]
+            self.preview_t += DT
 
     def update(self, t_in: float) -> GaitOutput:
         cfg = self.cfg
         t = self._clock(t_in)
         if self._velocity_changed():
             with self._lock:
-                self._drop_after(0 if self._plans and self._plans[0]["t0"] <= t else -1)
+                self._drop_after(0 if self.plans and self.plans[0]["t0"] <= t else -1)
             self._planned_v = self.velocity.copy()
-        if not self.background and (not self._plans or self._pred["t_end"] < t + cfg.preview_horizon):
+        if not self.background and (not self.plans or self._pred["t_end"] < t + cfg.preview_horizon):
             self.plan_ahead(t)
         with self._lock:
             # Steps that ended: their foothold is the foot's.
-            while self._plans and self._plans[0]["t_end"] <= t:
-                self._finish(self._plans.popleft())
+            while self.plans and self.plans[0]["t_end"] <= t:
+                self._finish(self.plans.popleft())
             self._advance_preview(t)
-            st = self._plans[0] if self._plans and self._plans[0]["t0"] <= t else None
+            st = self.plans[0] if self.plans and self.plans[0]["t0"] <= t else None
             feet = self.footholds.copy()
             stance = np.ones(4, bool)
             phase, leg = "idle", -1
             if st is not None:
                 tau = t - st["t0"]
                 leg = st["leg"]
-                if tau >= st["t_ds"] and not st["lifted"] and not self._ready_to_lift(st):
-                    self._delay(tau - st["t_ds"])       # four feet a little longer
+                if tau >= st["t_ds"] and not st["lifted"] and not self.ready_to_lift(st):
+                    self.delay(tau - st["t_ds"])       # four feet a little longer
                     tau = st["t_ds"] - 1e-9
                 if tau < st["t_ds"]:
                     phase = "shift"
@@ -441,7 +444,7 @@ class FlowGait(CrawlGait):
         self._t_in = t_in
         mb = getattr(self, "_measured_body", None)
         rate = 1.0
-        if mb is not None and self.body is not None and self._plans:
+        if mb is not None and self.body is not None and self.plans:
             (mx, my), (bx, by) = mb.pos[:2].tolist(), self.body.pos[:2].tolist()
             lag = float(np.hypot(mx - bx, my - by))
             rate = (self.cfg.lag_stop - lag) / (self.cfg.lag_stop - self.cfg.lag_slow)
@@ -451,8 +454,8 @@ class FlowGait(CrawlGait):
             # Stopped too long: the body cannot get where the plan wants it. Plan on from where
             # it is: the preview's centre of mass becomes the measured one.
             with self._lock:
-                self._x = np.zeros((3, 2))
-                self._x[0] = self._com_of(mb)
+                self.preview = np.zeros((3, 2))
+                self.preview[0] = self._com_of(mb)
             self._stalled = 0.0
             self.stalls += 1
             rate = 1.0
@@ -463,7 +466,7 @@ class FlowGait(CrawlGait):
         (vx, vy, w), (px, py, pw) = self.velocity.tolist(), self._planned_v.tolist()
         return abs(vx - px) > 0.01 or abs(vy - py) > 0.01 or abs(w - pw) > 0.05
 
-    def _ready_to_lift(self, st) -> bool:
+    def ready_to_lift(self, st) -> bool:
         """The swing may begin: the planned centre of mass, and the measured one, are inside
         the triangle of the three feet that stay down (a fast shift leaves the body short of
         its place, as the ZMP has to lead the COM to stop it). Waits at most `lift_wait`."""
@@ -484,7 +487,7 @@ class FlowGait(CrawlGait):
                 st["zmp_in"], st["zmp"] = ahead[1]
             else:
                 st["zmp_in"], st["zmp"] = self._gate_places(tri, zin, zmp)
-        if stability_margin(self._x[0], tri) < st["lift_margin"]:
+        if stability_margin(self.preview[0], tri) < st["lift_margin"]:
             return False
         mb = getattr(self, "_measured_body", None)
         return mb is None or stability_margin(self._com_of(mb), tri) >= st["lift_margin_measured"]
@@ -495,12 +498,12 @@ class FlowGait(CrawlGait):
         return tuple(tri.mean(axis=0) if region is None else project_to_polygon(z, region) for z in (zin, zmp))
 
     def _prepare_gate(self):
-        """The lift gate's first look at the step under way (_ready_to_lift), ahead of the
+        """The lift gate's first look at the step under way (ready_to_lift), ahead of the
         tick that needs it: the inset triangle costs a tenth of a millisecond. The stance
         does not change between the step's start and that tick, so the tick mostly finds it
         done for its triangle and takes it; otherwise it computes it itself."""
         with self._lock:
-            st = self._plans[0] if self._plans else None
+            st = self.plans[0] if self.plans else None
             if st is None or st.get("checked") or "gate" in st:    # (done once: the tick checks it)
                 return
             tri = self.footholds[st["stance"], :2]          # (copies: computed on outside the lock)
@@ -509,12 +512,12 @@ class FlowGait(CrawlGait):
         with self._lock:
             st["gate"] = gate
 
-    def _delay(self, d: float):
+    def delay(self, d: float):
         """The step under way waits d longer on four feet; everything after it moves on by d."""
         if d <= 0:
             return
         first = True
-        for p in self._plans:
+        for p in self.plans:
             if first:
                 p["t_ds"] += d
                 first = False
@@ -563,9 +566,9 @@ class FlowGait(CrawlGait):
         else:
             self._seq_pos += 1
         self.ref = st["ref_after"].copy()
-        self._rest = dict(zmp=st["zmp"], z=st["z"], pitch=st["pitch"], yaw=st["yaw"])
-        if not self._plans:
-            self._rest["zmp"] = self._rest_place()
+        self.rest = dict(zmp=st["zmp"], z=st["z"], pitch=st["pitch"], yaw=st["yaw"])
+        if not self.plans:
+            self.rest["zmp"] = self._rest_place()
             self._pred = self._state_now(st["t_end"])
 
     def _rest_place(self) -> np.ndarray:
@@ -574,7 +577,7 @@ class FlowGait(CrawlGait):
         return self.footholds[:, :2].mean(axis=0) if quad is None else quad.mean(axis=0)
 
     def _body_at(self, t: float, st) -> Pose:
-        r = self._rest if st is None else None
+        r = self.rest if st is None else None
         if st is None:
             z, pitch, yaw = r["z"], r["pitch"], r["yaw"]
         else:
@@ -585,7 +588,7 @@ class FlowGait(CrawlGait):
         quat = quat_from_rpy(0.0, pitch, yaw)
         c, s_ = float(np.cos(yaw)), float(np.sin(yaw))     # (NumPy's, as before: the same bits)
         o0, o1 = (float(v) for v in self.cfg.com_offset)
-        x, y = self._x[0].tolist()
+        x, y = self.preview[0].tolist()
         return Pose(np.array([x - (c * o0 - s_ * o1), y - (s_ * o0 + c * o1), z]), quat)
 
 

@@ -271,6 +271,7 @@ class CrawlGait:
         self._seq_pos = 0
         self.ik_failures = 0
         self.aborts = 0                  # swings cut short because the body was tipping
+        self.step_observers: list = []   # f(step, t) called as each step starts (tools/falls.py)
 
     # -------------------------------------------------------- inputs
 
@@ -323,6 +324,16 @@ class CrawlGait:
     @property
     def idle(self) -> bool:
         return self._step is None
+
+    @property
+    def step(self) -> dict | None:
+        """The step under way (leg, start, target, body_from, body_to, t0, ...), or None."""
+        return self._step
+
+    @property
+    def ahead(self) -> dict | None:
+        """Background: the next step planned between ticks and not yet taken, or None."""
+        return self._ahead
 
     @property
     def planned(self) -> int:
@@ -404,10 +415,10 @@ class CrawlGait:
         nom = self.nominal[leg, :2] - self.nominal[:, :2].mean(axis=0)
         cy, sy = np.cos(yaw), np.sin(yaw)
         nominal_xy = ahead + np.array([cy * nom[0] - sy * nom[1], sy * nom[0] + cy * nom[1]])
-        knee_rel = self._knee_rel(leg, footholds)
+        knee_rel = self.knee_rel(leg, footholds)
         return select_foothold(self.terrain, nominal_xy, knee_rel, self.model.foot_radius, cfg.foothold), ref
 
-    def _knee_rel(self, leg: int, footholds=None) -> np.ndarray:
+    def knee_rel(self, leg: int, footholds=None) -> np.ndarray:
         """Knee minus foot at the standing pose, world axes (for the shin check)."""
         knee = knee_fk(leg, standing_pose()[3 * leg:3 * leg + 3], self.model)
         rel = knee - self.nominal[leg]
@@ -508,7 +519,7 @@ class CrawlGait:
                 max(0.0, np.hypot(*(p - body_now.pos[:2])) - cfg.max_shift) / 0.01
             # The swing foot at its highest, over the start and over the foothold: out of
             # reach there (the hip roll at its limit, mostly) it cannot follow its path.
-            apex_ok = swing_leg < 0 or all(self._reachable(swing_leg, body, a) for a in swing_apex)
+            apex_ok = swing_leg < 0 or all(self.reachable(swing_leg, body, a) for a in swing_apex)
             if not apex_ok:
                 cost += 10.0
             if cost < best_cost:
@@ -517,7 +528,7 @@ class CrawlGait:
                 break          # the nominal place (tried first) asks little enough: keep it
         return best
 
-    def _reachable(self, leg: int, body: Pose, foot_world) -> bool:
+    def reachable(self, leg: int, body: Pose, foot_world) -> bool:
         try:
             leg_ik(leg, body.apply_inverse(np.asarray(foot_world, float)[None])[0], self.model)
             return True
@@ -585,6 +596,8 @@ class CrawlGait:
             self.queue.popleft()
         self.footholds, self.ref = plan["footholds"], plan["ref"]
         self._step = dict(plan["step"], t0=t)
+        for f in self.step_observers:
+            f(self._step, t)
 
     def _take_ahead(self, t: float) -> None:
         """Background: start the step planned between ticks, if it was planned from this

@@ -103,13 +103,13 @@ def test_flow_walks_faster_than_the_crawl_at_the_same_command():
 def test_planning_off_the_tick_the_tick_only_samples():
     core = ExecutorCore(ExecutorConfig(gait=GaitConfig(**GAIT_PRESETS["flow"])))
     calls = {"tick": 0, "ahead": 0}
-    orig = core.gait._plan_next
+    orig = core.gait.plan_next
     inside = {"ahead": False}
 
     def counted(*a, **kw):
         calls["ahead" if inside["ahead"] else "tick"] += 1
         return orig(*a, **kw)
-    core.gait._plan_next = counted
+    core.gait.plan_next = counted
     robot = PerfectRobot()
     out, t = run(core, robot, 0.0, 3.0)
     core.plan_in_background()
@@ -139,31 +139,31 @@ def test_a_leg_lifts_only_with_the_centre_of_mass_inside_its_triangle():
     g.observe_feet(feet)
     g.observe_body(robot.body)
     g.update(0.0)
-    st = g._plans[0]
+    st = g.plans[0]
     tri = g.footholds[st["stance"], :2]
     inside = Pose(np.r_[st["zmp_in"], robot.body.pos[2]], robot.body.quat)
-    g._x[0] = st["zmp_in"]
+    g.preview[0] = st["zmp_in"]
     g.observe_body(inside)
     assert stability_margin(st["zmp_in"], tri) > st["lift_margin"]
-    assert g._ready_to_lift(st)
+    assert g.ready_to_lift(st)
     # The measured body 4 cm towards the leg that would lift: not yet ...
     away = Pose(inside.pos + np.r_[g.footholds[st["leg"], :2] - st["zmp_in"], 0.0] * 0.04 /
                 np.linalg.norm(g.footholds[st["leg"], :2] - st["zmp_in"]), inside.quat)
     g.observe_body(away)
-    assert not g._ready_to_lift(st)
+    assert not g.ready_to_lift(st)
     # ... nor with the planned COM short of the triangle, however the body is measured ...
     g.observe_body(inside)
-    g._x[0] = st["zmp_from"] if stability_margin(st["zmp_from"], tri) < st["lift_margin"] else away.pos[:2]
-    assert not g._ready_to_lift(st)
+    g.preview[0] = st["zmp_from"] if stability_margin(st["zmp_from"], tri) < st["lift_margin"] else away.pos[:2]
+    assert not g.ready_to_lift(st)
     # ... until it has waited lift_wait on four feet.
-    g._delay(g.cfg.lift_wait)
-    assert g._ready_to_lift(st)
+    g.delay(g.cfg.lift_wait)
+    assert g.ready_to_lift(st)
 
 
 def test_zmp_reference_stays_inside_each_swing_triangle():
     core, _, _, _ = walked("flow", seconds=4.0)
     g = core.gait
-    for p in list(g._plans):
+    for p in list(g.plans):
         tri = p["state_before"]["feet"][p["stance"], :2]
         for key in ("zmp_in", "zmp"):
             assert stability_margin(p[key], tri) >= g.cfg.margin - 1e-6 or \

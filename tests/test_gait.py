@@ -117,9 +117,9 @@ def test_planned_between_ticks_the_crawl_takes_the_step_the_tick_would_have_plan
     out, want = g.update(0.01), ref.update(0.01)
     assert out.phase == want.phase == "shift"
     for key in ("leg", "t0", "t_shift", "z_clear"):
-        assert g._step[key] == ref._step[key], key
-    np.testing.assert_array_equal(g._step["target"], ref._step["target"])
-    np.testing.assert_array_equal(g._step["body_to"].pos, ref._step["body_to"].pos)
+        assert g.step[key] == ref.step[key], key
+    np.testing.assert_array_equal(g.step["target"], ref.step["target"])
+    np.testing.assert_array_equal(g.step["body_to"].pos, ref.step["body_to"].pos)
     np.testing.assert_array_equal(g.ref, ref.ref)
 
 
@@ -129,12 +129,12 @@ def test_a_step_planned_ahead_is_dropped_when_the_command_or_the_stance_changed(
     g.set_velocity(0.06, 0.0, 0.0)
     assert g.plan_ahead() == 1
     g.set_velocity(0.0, 0.06, 0.0)                # the operator turned the stick meanwhile
-    assert g.update(0.01).phase == "idle" and g._ahead is None
+    assert g.update(0.01).phase == "idle" and g.ahead is None
     assert g.plan_ahead() == 1
     g.start(feet, body, 0.02)                     # the stance was taken again (a stand)
     assert g.update(0.03).phase == "idle"
     g.add_footholds([(1, feet[1] + [0.03, 0.0, 0.0])])
-    assert g.plan_ahead() == 1 and g._ahead["queued"] is not None
+    assert g.plan_ahead() == 1 and g.ahead["queued"] is not None
     g.queue.clear()                               # a new plan replaced the queue meanwhile
     g.set_velocity(0.0, 0.0, 0.0)
     g.queue.append((1, feet[1] + [0.02, 0.0, 0.0]))

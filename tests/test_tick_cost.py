@@ -133,10 +133,10 @@ def test_post_check_clamps_as_np_clip_did():
 def _zmp_ref_masks(g, times):
     """FlowGait._zmp_ref as it was: boolean masks over all the times for each phase."""
     out = np.empty((len(times), 2))
-    out[:] = g._rest["zmp"] if not g._plans else g._plans[-1]["zmp"]
+    out[:] = g.rest["zmp"] if not g.plans else g.plans[-1]["zmp"]
     done = np.zeros(len(times), bool)
     prev = None
-    for p in g._plans:
+    for p in g.plans:
         if prev is None:
             before = times < p["t0"]
             out[before & ~done] = p["zmp_from"]
@@ -164,7 +164,7 @@ def walk_flow(seconds, ahead=True, check=None):
     core.plan_in_background()
     g = core.gait
     if not ahead:
-        g._prepare_ref = g._prepare_gate = lambda: None
+        g.prepare_ahead = False
     cmds = []
     for k in range(round(seconds / 0.01)):
         out = core.tick(robot.input(t + k * 0.01, teleop=(0.12, 0.0, 0.0), teleop_age=0.0))
@@ -181,10 +181,10 @@ def test_zmp_reference_by_slices_equals_the_masks():
     seen = []
 
     def check(g):
-        if g._plans and rng.random() < 0.2:
-            times = g._t + 0.01 * np.arange(0, 181) + rng.uniform(-0.5, 0.5)
-            assert np.array_equal(g._zmp_ref(times), _zmp_ref_masks(g, times))
-            seen.append(len(g._plans))
+        if g.plans and rng.random() < 0.2:
+            times = g.preview_t + 0.01 * np.arange(0, 181) + rng.uniform(-0.5, 0.5)
+            assert np.array_equal(g.zmp_ref(times), _zmp_ref_masks(g, times))
+            seen.append(len(g.plans))
     walk_flow(4.0, check=check)
     assert len(seen) > 50 and max(seen) >= 2
 
@@ -202,14 +202,14 @@ def test_what_plan_ahead_prepares_is_what_the_tick_computes():
         n = {"tick": 0}
 
         def check(g):
-            if "_zmp_ref" in g.__dict__:
+            if "zmp_ref" in g.__dict__:
                 return
-            orig = g._zmp_ref
+            orig = g.zmp_ref
 
             def counted(times, plans=None, rest_zmp=None):
                 n["tick"] += plans is None           # the tick's own call (plan_ahead passes copies)
                 return orig(times, plans, rest_zmp)
-            g._zmp_ref = counted
+            g.zmp_ref = counted
         walk_flow(4.0, ahead=ahead, check=check)
         return n["tick"]
     by_tick, by_tick_ahead = tick_samplings(False), tick_samplings(True)

@@ -280,7 +280,7 @@ def test_the_shell_and_the_harness_build_the_same_input(lcm_url):
             assert sum(shell.inputs.received.values()) == n, "a message did not arrive"
         # The harness's last tick took one command from its queue: the shell has it queued
         # too, and its earlier ones were taken by earlier ticks there.
-        got = shell._input(want.t)
+        got = shell.tick_input(want.t)
         assert_same_input(got, want)
         assert got.teleop == (0.05, 0.0, 0.1) and got.estop and got.estop_reason == "test stop"
         assert got.request == "stand" and np.isfinite(got.joint_age) and got.pose_valid
@@ -298,7 +298,7 @@ def test_the_shell_step_damps_when_its_input_cannot_be_built(lcm_url):
         inp, out = shell.step(1.0)
         assert inp is None and out.mode == M.MODE_DAMP and out.command.mode == joint_command_t.MODE_DAMP
         assert out.error == "tick input failed: ValueError: bad value" and shell.core.tick_errors == 1
-        shell._publish_status(out, inp)                    # the status goes out without an input
+        shell.publish_status(out, inp)                    # the status goes out without an input
     finally:
         shell.bus.close()
 

@@ -200,7 +200,7 @@ def _generic_step(steps, o, now, feet, g, tm, model):
         cur.body_target_rp = np.asarray(quat_to_rpy(o.body.quat))[:2]
     elif not cur.terrain:
         try:
-            kr = g._knee_rel(cur.leg)
+            kr = g.knee_rel(cur.leg)
         except Exception:
             kr = None
         cur.terrain = {k: float(v[0]) for k, v in foothold_terms(tm, cur.target[None, :2], cur.target[:2], kr,
@@ -235,27 +235,24 @@ def watch(spec, terrain_dir=None, vx=0.06, latency=None, seconds=90.0, start_y=N
     knees = np.array([3 * i + 2 for i in range(4)])
     steps: list[StepRecord] = []
 
-    # The crawl starts each step in _adopt (hooked here: planned in the tick or between
-    # ticks); a gait with its own update (executor/flow.py) is followed from its outputs
-    # instead (_generic_step).
+    # The crawl reports each step as it starts (CrawlGait.step_observers: planned in the tick
+    # or between ticks); a gait with its own update (executor/flow.py) is followed from its
+    # outputs instead (_generic_step).
     from executor.gait import CrawlGait
     generic = type(g).update is not CrawlGait.update
-    adopt = g._adopt
 
-    def plan_step(plan, t):
-        adopt(plan, t)
-        st = g._step
+    def plan_step(st, t):
         off = h.sim.time - t
         cfgg = g.cfg
         t_lift = st["t0"] + st["t_shift"] * (1.0 - cfgg.lift_overlap)
         tgt = np.asarray(st["target"], float).copy()
-        kr = g._knee_rel(st["leg"])
+        kr = g.knee_rel(st["leg"])
         terms = {k: float(v[0]) for k, v in foothold_terms(tm, tgt[None, :2], tgt[:2], kr, model.foot_radius).items()}
         s = world.state()
         steps.append(StepRecord(len(steps), st["leg"], h.sim.time, off + t_lift, off + t_lift + cfgg.swing_time,
                                 np.asarray(st["start"], float).copy(), tgt, terms,
                                 np.asarray(quat_to_rpy(st["body_to"].quat))[:2], s.foot_pos.copy()))
-    g._adopt = plan_step
+    g.step_observers.append(plan_step)
 
     ik_legs: dict = {}
     jt = g.joint_targets
@@ -265,7 +262,7 @@ def watch(spec, terrain_dir=None, vx=0.06, latency=None, seconds=90.0, start_y=N
         q = jt(out, body_cmd)
         if g.ik_failures > n0:
             b = body_cmd or out.body
-            ik_legs["legs"] = {i for i in range(4) if not g._reachable(i, b, out.feet[i])}
+            ik_legs["legs"] = {i for i in range(4) if not g.reachable(i, b, out.feet[i])}
         return q
     g.joint_targets = joint_targets
 
@@ -354,7 +351,7 @@ def watch(spec, terrain_dir=None, vx=0.06, latency=None, seconds=90.0, start_y=N
                     cur.stance_slip[i] = max(cur.stance_slip.get(i, 0.0), slip)
                     if slip > SLIP_TOL:
                         first("stance_slip", now)
-            if not generic and (o is not None and o.phase in ("idle",) or g._step is None):
+            if not generic and (o is not None and o.phase in ("idle",) or g.step is None):
                 cur.t_end = now
                 cur.settled = s.foot_pos[leg].copy()
         # slip reference: where each foot came down
