@@ -26,6 +26,7 @@ import time
 from common.config import DEFAULT_MAVLINK_HOST, REPO_ROOT
 from common.errors import TrajlibError
 from common.logs import setup_logging
+from common.rate import add_rt_priority_option, set_realtime
 
 from .canbus import BatchUdpMulticastBus, open_batch_bus
 from .config import DEFAULT_SIM_CONFIG, SimConfig
@@ -89,6 +90,7 @@ def parse_args(argv):
     ap.add_argument("--config", default=None,
                     help=f"simulator configuration (default {DEFAULT_SIM_CONFIG.relative_to(REPO_ROOT)})")
     ap.add_argument("--snapshot", metavar="PNG", help="render the start pose to this PNG and carry on")
+    add_rt_priority_option(ap, "slow the simulated robot below real time (hardware never lags)")
     return ap.parse_args(argv)
 
 
@@ -398,6 +400,7 @@ def main(argv=None) -> int:
             log.warning("--snapshot %s: not written: %s", args.snapshot, why)
         else:
             log.info("snapshot written to %s", args.snapshot)
+    set_realtime(args.rt_priority, log)     # before the shell's threads, which inherit it
     try:
         shell = Shell(core, addr, args.duration, stop=stop)
     except (TrajlibError, OSError) as e:
