@@ -37,6 +37,7 @@ import contextlib
 import ctypes
 import hashlib
 import logging
+import math
 import os
 import sys
 import threading
@@ -226,7 +227,7 @@ def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = Candid
         log.warning("xy_step %g is not commensurate with the feature spacing %g: the fast matcher "
                     "samples every window directly (still exact, not faster)", spec.xy_step, grid.spacing)
 
-    sampler = _Sampler(hm)
+    sampler = Sampler(hm)
 
     def block(yaw):
         a, b, x, y = lattice(hm, spec, yaw, grid)
@@ -272,11 +273,11 @@ SAMPLE_CHUNK = 32_000
 #: Bytes of windows gathered per matrix product (`_window_chunk`): 64 float32 windows or
 #: 32 float64 ones, in the cache and under the mmap threshold.
 WINDOW_BYTES = 120_000
-#: Windows per product in `_project` (16 x 464 float64: 58 KiB).
+#: Windows per product in `chunked_project` (16 x 464 float64: 58 KiB).
 PROJECT_CHUNK = 16
 
 
-class _Sampler:
+class Sampler:
     """HeightMap.height, or for a regular grid the same bilinear formula without its fix-ups.
 
     Both interpolate between the same four samples with the same weights; on a regular
@@ -297,6 +298,8 @@ class _Sampler:
         self.regular = bool(np.max(np.abs(x - (x[0] + dx * np.arange(self.nx)))) < 1e-9 * dx
                             and np.max(np.abs(y - (y[0] + dy * np.arange(self.ny)))) < 1e-9 * dy)
         self.zf = hm.z.ravel() - offset if offset else hm.z.ravel()
+        # The cell's other corners as views: zf[k + 1] is take(zf1, k), with no pass over k.
+        self.zf1, self.zfn, self.zfn1 = self.zf[1:], self.zf[self.nx:], self.zf[self.nx + 1:]
 
     def __call__(self, X, Y) -> np.ndarray:
         """Heights at world (X, Y) (arrays broadcast)."""
@@ -336,15 +339,12 @@ class _Sampler:
         k *= nx
         k += ix
         np.take(zf, k, mode="clip", out=lo)          # k is in bounds: clip changes nothing
-        k += 1
-        np.take(zf, k, mode="clip", out=hi)
+        np.take(self.zf1, k, mode="clip", out=hi)
         hi -= lo
         hi *= fx
         lo += hi
-        k += nx
-        np.take(zf, k, mode="clip", out=up)
-        k -= 1
-        np.take(zf, k, mode="clip", out=hi)
+        np.take(self.zfn1, k, mode="clip", out=up)
+        np.take(self.zfn, k, mode="clip", out=hi)
         up -= hi
         up *= fx
         up += hi
@@ -370,15 +370,12 @@ class _Sampler:
         k *= nx
         k += ix
         np.take(zf, k, mode="clip", out=lo)
-        k += 1
-        np.take(zf, k, mode="clip", out=hi)
+        np.take(self.zf1, k, mode="clip", out=hi)
         hi -= lo
         hi *= fx
         lo += hi
-        k += nx
-        np.take(zf, k, mode="clip", out=up)
-        k -= 1
-        np.take(zf, k, mode="clip", out=hi)
+        np.take(self.zfn1, k, mode="clip", out=up)
+        np.take(self.zfn, k, mode="clip", out=hi)
         up -= hi
         up *= fx
         up += hi
@@ -389,7 +386,7 @@ class _Sampler:
 
 @dataclass
 class _Work:
-    """Buffers for a sampling pass (`_Sampler.at`): allocated once per call of the matcher's
+    """Buffers for a sampling pass (`Sampler.at`): allocated once per call of the matcher's
     samplers rather than once per chunk, so that chunks can be large without each
     temporary being a fresh mmap (glibc's threshold is 128 KiB) and its page faults."""
 
@@ -410,10 +407,10 @@ def _work(n: int) -> _Work:
     return _Work(np.empty(n, np.intp), np.empty(n, np.intp), *(np.empty(n) for _ in range(5)))
 
 
-def _project(basis: PCABasis, w: np.ndarray) -> np.ndarray:
-    """basis.project(w) in small products (of PROJECT_CHUNK windows: the centred copy stays
-    in the cache and under glibc's mmap threshold). Other kernels round differently:
-    results agree with `project` to ~1e-17."""
+def chunked_project(basis: PCABasis, w: np.ndarray) -> np.ndarray:
+    """basis.project(w), as the matcher and refinement compute it: in small products (of
+    PROJECT_CHUNK windows: the centred copy stays in the cache and under glibc's mmap
+    threshold). Other kernels round differently: results agree with `project` to ~1e-17."""
     w = w.reshape(-1, w.shape[-1])
     if w.shape[-1] != basis.components.shape[1]:
         return basis.project(w)             # its error message
@@ -458,6 +455,12 @@ def one_blas_thread():
                     lib_set(n)
 
 
+def blas_thread_counts() -> list[int]:
+    """The thread count of every OpenBLAS loaded in this process (empty: none found), as
+    `one_blas_thread` sets and restores them."""
+    return [get() for get, _ in _openblas_libs()]
+
+
 def _openblas_libs() -> list:
     """(get, set) thread-count functions of every OpenBLAS loaded in this process (numpy's,
     scipy's), found by name in /proc/self/maps; empty where there is none or no /proc."""
@@ -486,22 +489,23 @@ def _openblas_libs() -> list:
     return _BLAS_LIBS
 
 
-#: Multiply-adds per product in `_products` and `_project`: products this small keep their
-#: operands in the cache. (They were meant to stay below OpenBLAS's threading threshold
+#: Multiply-adds per product in `chunked_products` and `chunked_project`: products this small
+#: keep their operands in the cache. (They were meant to stay below OpenBLAS's threading threshold
 #: too, but this build threads far smaller ones: `one_blas_thread` sees to that.)
 BLAS_MNK = 900_000
 
 
-def _products(A: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """A @ P.T, (len(A), len(P)), as (P rows) @ A.T products of at most BLAS_MNK multiply-adds
-    (see there), both operands C-ordered (the layout OpenBLAS's small kernels take)."""
+def chunked_products(A: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """A @ P.T, the matcher's distance products, (len(A), len(P)), as (P rows) @ A.T products of
+    at most BLAS_MNK multiply-adds (see there), both operands C-ordered (the layout OpenBLAS's
+    small kernels take)."""
     out = np.empty((len(A), len(P)), dtype=np.result_type(A, P))
     AT = np.ascontiguousarray(A.T)
     ch = max(1, BLAS_MNK // max(A.size, 1) // ROW_PAD) * ROW_PAD
     buf = np.empty((min(ch, len(P)), len(A)), dtype=out.dtype)
     for k in range(0, len(P), ch):
         part = P[k:k + ch]
-        _rows_product(part, AT, buf[:len(part)])
+        rows_product(part, AT, buf[:len(part)])
         out[:, k:k + len(part)] = buf[:len(part)].T
     return out
 
@@ -511,7 +515,7 @@ def _windows(sampler, x, y, yaw, grid: FeatureGrid):
 
     Frames go SAMPLE_CHUNK points at a time, from their sample points to their heights, so
     that no full-size temporary leaves the cache; each point gets `window_points`' and
-    `_Sampler`'s arithmetic, bit for bit (cos and sin over all frames at once, as there).
+    `Sampler`'s arithmetic, bit for bit (cos and sin over all frames at once, as there).
     """
     x, y, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (x, y, yaw)))
     shape = x.shape
@@ -538,13 +542,42 @@ def _windows(sampler, x, y, yaw, grid: FeatureGrid):
     return out.reshape(*shape, grid.size)
 
 
+def _frame_windows(sampler, x, y, yaw, grid: FeatureGrid):
+    """Heights (*frames, ny * nx) of the windows at (x, y, yaw), for refinement: `_windows`'
+    bilinear interpolation with the fractional map indices affine in the grid offsets (one
+    pass each) and without the clamps (`Sampler.at_inside`). A window on the map gets
+    `_windows`' heights to a rounding; one off it gets meaningless values (refinement
+    discards those moves). Elementwise, so a window's heights do not depend on the others."""
+    x, y, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (x, y, yaw)))
+    if not sampler.regular:
+        return _windows(sampler, x, y, yaw, grid)
+    shape = x.shape
+    x, y, yaw = x.ravel(), y.ravel(), yaw.ravel()
+    c, s = np.cos(yaw), np.sin(yaw)
+    u, v = grid.u[None, None, :], grid.v[None, :, None]
+    out = np.empty((x.size, grid.ny, grid.nx))
+    step = max(1, SAMPLE_CHUNK // grid.size)
+    work = _work(min(x.size, step) * grid.size)
+    for k in range(0, x.size, step):
+        sl = slice(k, k + step)
+        cc, ss = c[sl, None, None], s[sl, None, None]
+        m = len(cc) * grid.size
+        fx = np.add(((x[sl] - sampler.x0) * sampler.idx)[:, None, None] + (cc * sampler.idx) * u,
+                    (ss * -sampler.idx) * v, out=work.fx[:m].reshape(-1, grid.ny, grid.nx))
+        fy = np.add(((y[sl] - sampler.y0) * sampler.idy)[:, None, None] + (ss * sampler.idy) * u,
+                    (cc * sampler.idy) * v, out=work.fy[:m].reshape(fx.shape))
+        sampler.at_inside(fx, fy, out[sl], work)
+    return out.reshape(*shape, grid.size)
+
+
 def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64):
     """Z[ky - ky0, kx - kx0]: the map sampled at centre + R(yaw) (kx, ky) g where on the map
     (computed in float64, stored as `dtype`).
 
     Rows are sampled in bands of about SAMPLE_CHUNK points, each over the smallest range
-    of kx holding the on-map points of all its rows (a few points beyond the map get the
-    clamped edge height; no valid window uses them); the rest of Z stays zero.
+    of kx holding the on-map points of all its rows (a few points beyond the map get
+    meaningless heights, `Sampler.at_inside`; no valid window uses them); the rest of Z
+    stays zero.
     """
     xmin, xmax, ymin, ymax = hm.extent
     xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
@@ -580,19 +613,19 @@ def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64):
 def _grid_heights(hm, sampler, yaw, g, kx, ky, out, work: _Work | None = None) -> None:
     """Heights at the grid points centre + R(yaw) (kx, ky) g (integer arrays broadcasting to
     out's shape) into `out`: elementwise arithmetic, so a point gets the same value whatever
-    the call (a band of `_rotated_grid` or the windows of `_TerrainScreen.products`)."""
+    the call (a band of `_rotated_grid` or the windows of `TerrainScreen.products`)."""
     xmin, xmax, ymin, ymax = hm.extent
     xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
     c, s = np.cos(yaw), np.sin(yaw)
     xi, eta = kx * g, ky * g
     if sampler.regular:
-        # Fractional map indices are affine in (kx, ky): one pass each (the xi term is added
-        # to the eta term: the same sum either way round).
+        # Fractional map indices are affine in (kx, ky): the eta and xi terms are made on
+        # their own (small) axes and summed into the full array in one pass each.
         work = work or _work(out.size)
-        fx = np.multiply(eta, -s * sampler.idx, out=work.fx[:out.size].reshape(out.shape))
-        fx += (xc - sampler.x0 + c * xi) * sampler.idx
-        fy = np.multiply(eta, c * sampler.idy, out=work.fy[:out.size].reshape(out.shape))
-        fy += (yc - sampler.y0 + s * xi) * sampler.idy
+        fx = np.add(eta * (-s * sampler.idx), (xc - sampler.x0 + c * xi) * sampler.idx,
+                    out=work.fx[:out.size].reshape(out.shape))
+        fy = np.add(eta * (c * sampler.idy), (yc - sampler.y0 + s * xi) * sampler.idy,
+                    out=work.fy[:out.size].reshape(out.shape))
         sampler.at_inside(fx, fy, out, work)
     else:
         out[...] = sampler(xc + c * xi - s * eta, yc + s * xi + c * eta)
@@ -617,6 +650,9 @@ def _lattice_products(hm, sampler, spec, yaw, a, b, sub, grid, kernels):
 #: the bound is 1e-5 of it, and each block also compares D32 with D on every candidate
 #: it recomputes (within a quarter of the bound, or the block is redone in float64).
 SCREEN_REL = 1e-5
+#: |C 1| times the map's half range (m) below which the float32 screen leaves out the
+#: window-mean kernel (`TerrainScreen`): its effect on a distance is then ~1e-12 m^2 at most.
+MEAN_KERNEL_NEGLIGIBLE = 1e-12
 #: A block whose float32 shortlist holds more than this fraction of its candidates (flat
 #: ground, where whole regions tie) is done in float64 like `fast_candidates`.
 SCREEN_MAX_FRACTION = 0.25
@@ -684,7 +720,7 @@ def fast_best_matches(feats: Sequence[StepFeature], hm: HeightMap, basis: PCABas
 
 
 @dataclass
-class _ScreenBlock:
+class ScreenBlock:
     """The candidates of one yaw as the screen sees them: centres, their place on the rotated
     grid (window i starts at grid point (kx0 + cols[i], ky0 + rows[i])) and the float32
     projections P32 of their windows with |P32|^2."""
@@ -700,11 +736,20 @@ class _ScreenBlock:
     p2: np.ndarray
 
 
-class _TerrainScreen:
+class TerrainScreen:
     """What `fast_best_matches` keeps of one terrain, basis and candidate spec: the kernels,
-    the map's mid height and half range, and per yaw its `_ScreenBlock` once made."""
+    the map's mid height and half range, and per yaw its `ScreenBlock` once made.
 
-    def __init__(self, hm: HeightMap, basis: PCABasis, spec: CandidateSpec, sub):
+    Public so that its float32 error can be tested against the float64 projections: `block`
+    gives a yaw's float32 projections, `full` the same block in float64 as `fast_candidates`
+    makes it. The spec's xy_step must be commensurate with the feature spacing."""
+
+    def __init__(self, hm: HeightMap, basis: PCABasis, spec: CandidateSpec, sub=None):
+        """sub: `_commensurate(spec.xy_step, basis.grid)`, found when not given."""
+        sub = sub if sub is not None else _commensurate(spec.xy_step, basis.grid)
+        if sub is None:
+            raise PlannerError(f"xy_step {spec.xy_step} is not commensurate with the feature spacing "
+                               f"{basis.grid.spacing}: no terrain screen")
         self.hm, self.spec, self.sub, self.grid = hm, spec, sub, basis.grid
         n = self.grid.size
         # Kernels: the basis vectors and the mean; the projection of a raw window w is
@@ -712,17 +757,23 @@ class _TerrainScreen:
         self.kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
         self.c_ones = basis.components.sum(axis=1)
         self.c_mu = basis.components @ basis.mean
-        self.k32, self.c_ones32, self.c_mu32 = (a.astype(np.float32) for a in (self.kernels, self.c_ones, self.c_mu))
         self.z0 = 0.5 * (float(np.min(hm.z)) + float(np.max(hm.z)))
         self.zr = 0.5 * (float(np.max(hm.z)) - float(np.min(hm.z)))
-        self.sampler = _Sampler(hm)
+        # The float32 products leave out the mean kernel when C 1 is zero but for rounding
+        # (the shipped basis): the term (C 1) mean(w), at most |C 1| zr, is then below
+        # MEAN_KERNEL_NEGLIGIBLE, far inside the screen's bound; and 32 kernels multiply
+        # faster than 33 (OpenBLAS's edge kernels).
+        with_mean = float(np.linalg.norm(self.c_ones)) * max(self.zr, 1e-3) > MEAN_KERNEL_NEGLIGIBLE
+        self.k32 = np.ascontiguousarray(self.kernels if with_mean else self.kernels[:, :-1], dtype=np.float32)
+        self.c_ones32, self.c_mu32 = self.c_ones.astype(np.float32), self.c_mu.astype(np.float32)
+        self.sampler = Sampler(hm)
         # The screen's grid is of z - z0: z0 changes no projection (the window mean is
         # removed) and keeps the float32 heights within zr of zero.
-        self.sampler32 = _Sampler(hm, offset=self.z0)
+        self.sampler32 = Sampler(hm, offset=self.z0)
         self.blocks: dict = {}
 
     def block(self, yaw):
-        """(the `_ScreenBlock` of `yaw` or None when it has no candidate, whether it was
+        """(the `ScreenBlock` of `yaw` or None when it has no candidate, whether it was
         made by this call)."""
         key = float(yaw)
         if key in self.blocks:
@@ -733,17 +784,17 @@ class _TerrainScreen:
             self.blocks[key] = None
             return None, True
         _, view32, rows, cols = _lattice_view(hm, self.sampler32, self.spec, yaw, a, b, self.sub, grid, np.float32)
-        out32 = _window_products(view32, rows, cols, self.k32, grid.size)
-        P32 = out32[:, :-1]
-        P32 -= out32[:, -1:] * self.c_ones32
+        P32 = _window_products(view32, rows, cols, self.k32, grid.size)
+        if P32.shape[1] > len(self.c_mu32):
+            P32 = P32[:, :-1] - P32[:, -1:] * self.c_ones32
         P32 -= self.c_mu32
         q, m = self.sub
         kx0, ky0 = int(a.min()) * m - q * (grid.nx - 1) // 2, int(b.min()) * m - q * (grid.ny - 1) // 2
-        blk = _ScreenBlock(key, x, y, rows, cols, kx0, ky0, P32, np.einsum("ij,ij->i", P32, P32))
+        blk = ScreenBlock(key, x, y, rows, cols, kx0, ky0, P32, np.einsum("ij,ij->i", P32, P32))
         self.blocks[key] = blk
         return blk, True
 
-    def products(self, blk: _ScreenBlock, u: np.ndarray) -> np.ndarray:
+    def products(self, blk: ScreenBlock, u: np.ndarray) -> np.ndarray:
         """Float64 raw windows of candidates u times the kernels, as `fast_candidates` has them:
         sampled at the same grid points, with the same arithmetic."""
         grid, n = self.grid, self.grid.size
@@ -758,10 +809,10 @@ class _TerrainScreen:
             ky = (blk.ky0 + blk.rows[uc])[:, None, None] + jj
             w = np.empty((len(uc), grid.ny, grid.nx))
             _grid_heights(self.hm, self.sampler, blk.yaw, grid.spacing / q, kx, ky, w, work)
-            _rows_product(w.reshape(-1, n), self.kernels, out[k:k + len(uc)])
+            rows_product(w.reshape(-1, n), self.kernels, out[k:k + len(uc)])
         return out
 
-    def full(self, blk: _ScreenBlock) -> CandidateBlock:
+    def full(self, blk: ScreenBlock) -> CandidateBlock:
         """The block in float64 as `fast_candidates` makes it (all its candidates)."""
         a, b, _, _ = lattice(self.hm, self.spec, blk.yaw, self.grid)
         view = _lattice_view(self.hm, self.sampler, self.spec, blk.yaw, a, b, self.sub, self.grid)[1]
@@ -774,11 +825,11 @@ class _TerrainScreen:
 #: The kept screens, most recent last: (key, screen), the key as `_terrain_screen` makes it.
 #: A screen holds about 30 MB for a four-board course (its projections and the map less z0).
 _SCREENS: list = []
-_SCREENS_KEEP = 2
+SCREENS_KEEP = 2
 _SCREENS_LOCK = threading.Lock()
 
 
-def _terrain_screen(hm: HeightMap, basis: PCABasis, spec: CandidateSpec, sub) -> _TerrainScreen:
+def _terrain_screen(hm: HeightMap, basis: PCABasis, spec: CandidateSpec, sub) -> TerrainScreen:
     """The kept screen of this terrain object, basis and spec, or a new (empty) one.
 
     The terrain is known by identity and, against a map changed in place, by its shape,
@@ -792,9 +843,9 @@ def _terrain_screen(hm: HeightMap, basis: PCABasis, spec: CandidateSpec, sub) ->
             if scr.hm is hm and k == key:
                 _SCREENS.append(_SCREENS.pop(i))
                 return scr
-        scr = _TerrainScreen(hm, basis, spec, sub)
+        scr = TerrainScreen(hm, basis, spec, sub)
         _SCREENS.append((key, scr))
-        del _SCREENS[:-_SCREENS_KEEP]
+        del _SCREENS[:-SCREENS_KEEP]
         return scr
 
 
@@ -802,6 +853,12 @@ def clear_screen_cache() -> None:
     """Forget the kept screens (`fast_best_matches`): the next call on any terrain starts cold."""
     with _SCREENS_LOCK:
         _SCREENS.clear()
+
+
+def kept_screens() -> int:
+    """How many terrain screens are kept (at most SCREENS_KEEP)."""
+    with _SCREENS_LOCK:
+        return len(_SCREENS)
 
 
 def _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid, dtype=np.float64):
@@ -831,7 +888,7 @@ def _window_products(view, rows, cols, kernels, size):
     ch = _window_chunk(size, kernels.dtype)
     for k in range(0, len(rows), ch):
         sl = slice(k, k + ch)
-        _rows_product(view[rows[sl], cols[sl]].reshape(-1, size), kernels, out[sl])
+        rows_product(view[rows[sl], cols[sl]].reshape(-1, size), kernels, out[sl])
     return out
 
 
@@ -842,8 +899,9 @@ def _window_products(view, rows, cols, kernels, size):
 ROW_PAD = 16
 
 
-def _rows_product(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
-    """out = A @ B, each row of it independent of the other rows of A (see ROW_PAD)."""
+def rows_product(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out = A @ B, each row of it independent of the other rows of A (see ROW_PAD): the
+    screen's float64 recompute of a few windows relies on it, so it is public to be tested."""
     m = len(A)
     if m % ROW_PAD == 0:
         np.matmul(A, B, out=out)
@@ -858,7 +916,7 @@ class _Screened:
     """One block after the float32 pass: per step, bounds lb <= dk <= ub on its best score
     and the shortlist holding that best; then, where needed, the best itself."""
 
-    blk: _ScreenBlock
+    blk: ScreenBlock
     u: np.ndarray               # shortlisted candidates
     M: np.ndarray               # (len(u), steps): candidate shortlisted for the step
     D32: np.ndarray             # (len(u), steps) float32 |p|^2 - 2 s.p
@@ -874,7 +932,7 @@ class _Screened:
     recomputed: int = 0         # candidates recomputed in float64
 
 
-def _screen_block(seen, S_2T, screen: _TerrainScreen, blk: _ScreenBlock) -> _Screened:
+def _screen_block(seen, S_2T, screen: TerrainScreen, blk: ScreenBlock) -> _Screened:
     """The float32 pass over one block (S_2T: -2 S.T in float32): distances, bounds and
     shortlist; the block wholly in float64 when the shortlist is large."""
     P32, p2, n, x = blk.P32, blk.p2, screen.grid.size, blk.x
@@ -902,7 +960,7 @@ def _screen_block(seen, S_2T, screen: _TerrainScreen, blk: _ScreenBlock) -> _Scr
     return sb
 
 
-def _full_best(seen, screen: _TerrainScreen, sb: _Screened) -> None:
+def _full_best(seen, screen: TerrainScreen, sb: _Screened) -> None:
     """sb's best for every step in float64, as `fast_candidates` and `_block_best` have it."""
     full = screen.full(sb.blk)
     sb.c, sb.dk, sb.tk = _block_best(seen, full)
@@ -912,7 +970,7 @@ def _full_best(seen, screen: _TerrainScreen, sb: _Screened) -> None:
     sb.full, sb.recomputed = True, len(sb.blk.x)
 
 
-def _exact_best(seen, screen: _TerrainScreen, sb: _Screened, steps: np.ndarray) -> None:
+def _exact_best(seen, screen: TerrainScreen, sb: _Screened, steps: np.ndarray) -> None:
     """sb's best for the `steps` (bool) from their shortlists recomputed in float64; the
     whole block in float64 when a recomputed distance is off its float32 one by more than
     e / 4 (the bound would not hold)."""
@@ -923,7 +981,7 @@ def _exact_best(seen, screen: _TerrainScreen, sb: _Screened, steps: np.ndarray) 
     mean = out[:, -1]
     proj = out[:, :-1] - mean[:, None] * screen.c_ones - screen.c_mu
     # All steps (the products' rounding must not depend on which), then the rows wanted.
-    D = _products(seen.S_2, proj)
+    D = chunked_products(seen.S_2, proj)
     D += np.einsum("ij,ij->i", proj, proj)[None, :]
     r = np.flatnonzero(steps)
     D, Mu = D[r], sb.M[sel][:, r].T
@@ -938,7 +996,7 @@ def _exact_best(seen, screen: _TerrainScreen, sb: _Screened, steps: np.ndarray) 
     sb.known[r] = True
 
 
-def _resolve(seen, screen: _TerrainScreen, blocks: list) -> list:
+def _resolve(seen, screen: TerrainScreen, blocks: list) -> list:
     """The rows of `_merge` (per block: count, (x, y, yaw, dk, mean, tk) per step) that give
     `best_matches`' result, with exact bests only where they can matter.
 
@@ -1026,7 +1084,7 @@ def step_features(steps: Sequence[Step], source: HeightMap | None, basis: PCABas
         inside = window_inside(source, x, y, yaw, basis.grid)
         w = raw_window(source, x[inside], y[inside], yaw[inside], basis.grid)
         m = w.mean(axis=1)
-        proj = iter(_project(basis, w - m[:, None]))
+        proj = iter(chunked_project(basis, w - m[:, None]))
         means = iter(m)
         for (k, fr), ok in zip(sample, inside):
             out[k] = StepFeature(fr, float(next(means)), next(proj)) if ok else "its window leaves the source terrain"
@@ -1127,7 +1185,7 @@ def _block_best(seen: _Seen, blk: CandidateBlock):
         return None
     # |p|^2 - 2 s.p: |s|^2 is the same along a row, so it is added to the minima only
     # (two passes over the large array fewer).
-    D = _products(seen.S_2, blk.proj)
+    D = chunked_products(seen.S_2, blk.proj)
     D += np.einsum("ij,ij->i", blk.proj, blk.proj)[None, :]
     return _reduce_best(seen, D, blk.x, blk.y, blk.yaw)
 
@@ -1211,7 +1269,7 @@ def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABas
     P = np.array([[m.x, m.y, m.yaw] for _, m in matches])
     score = np.array([m.score for _, m in matches])
     S = np.array([feats[i].proj for i, _ in matches])
-    sampler = _Sampler(hm)
+    sampler = Sampler(hm)
     workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     parts = np.array_split(np.arange(len(P)), min(workers, max(1, len(P) // 16)))
     out = []
@@ -1229,11 +1287,18 @@ def _compass(P, score, S, sampler, basis: PCABasis, spec: CandidateSpec, iterati
     P, score = P.copy(), score.copy()
     h = np.tile([spec.xy_step / 2, spec.xy_step / 2, spec.yaw_step / 2], (n, 1))
     moves = np.vstack([np.eye(3), -np.eye(3)])                          # (6, 3)
+    # Raw windows times the basis vectors and the mean kernel, as in fast_candidates:
+    # C (w - mean(w)) - C mu = C w - (C 1) mean(w) - C mu, one product and no centred copy.
+    size = grid.size
+    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(size, 1.0 / size)]).T)
+    c_ones, c_mu = basis.components.sum(axis=1), basis.components @ basis.mean
+    out = np.empty((n * len(moves), kernels.shape[1]))
     for _ in range(iterations):
         T = P[:, None, :] + moves[None, :, :] * h[:, None, :]            # (n, 6, 3)
         ok = window_inside(hm, T[..., 0], T[..., 1], T[..., 2], grid) & (np.abs(T[..., 2]) <= spec.yaw_limit + 1e-12)
-        w = _windows(sampler, T[..., 0], T[..., 1], T[..., 2], grid)    # (n, 6, size)
-        proj = _project(basis, w - w.mean(axis=-1, keepdims=True)).reshape(n, len(moves), -1)
+        w = _frame_windows(sampler, T[..., 0], T[..., 1], T[..., 2], grid)    # (n, 6, size)
+        rows_product(w.reshape(-1, size), kernels, out)
+        proj = (out[:, :-1] - out[:, -1:] * c_ones - c_mu).reshape(n, len(moves), -1)
         d = np.einsum("ijk,ijk->ij", proj - S[:, None, :], proj - S[:, None, :])
         d[~ok] = np.inf
         j = np.argmin(d, axis=1)
@@ -1242,7 +1307,7 @@ def _compass(P, score, S, sampler, basis: PCABasis, spec: CandidateSpec, iterati
         P[improve] = T[np.arange(n), j][improve]
         score[improve] = dj[improve]
         h[~improve] /= 2
-    return P, score, _windows(sampler, P[:, 0], P[:, 1], P[:, 2], grid).mean(axis=-1)
+    return P, score, _frame_windows(sampler, P[:, 0], P[:, 1], P[:, 2], grid).mean(axis=-1)
 
 
 # ---------------------------------------------------------------- transfer
@@ -1278,8 +1343,13 @@ def transfer_pose(feat: StepFeature, match: Match) -> Pose:
     """
     src = feat.frame
     z = match.mean + (src.z - feat.mean)
-    dst = LocalFrame(match.x, match.y, z, match.yaw)
-    return dst.pose().compose(src.pose().inverse())
+    # Both frames turn about z only: T = (match frame) o (step frame)^-1 is the turn by the
+    # yaw difference and a shift, written out (the Pose algebra costs more per step than
+    # moving the step itself).
+    d = match.yaw - src.yaw
+    c, s = math.cos(d), math.sin(d)
+    pos = np.array([match.x - (c * src.x - s * src.y), match.y - (s * src.x + c * src.y), z - src.z])
+    return Pose(pos, np.array([math.cos(0.5 * d), 0.0, 0.0, math.sin(0.5 * d)]))
 
 
 @dataclass
@@ -1439,5 +1509,7 @@ __all__ = [
     "CandidateSpec", "CandidateBlock", "Match", "StepFeature", "TransferResult", "DEFAULT_THRESHOLD",
     "lattice", "count_candidates", "reference_candidates", "fast_candidates", "step_features",
     "best_matches", "fast_best_matches", "multi_matches", "refine", "transfer_pose", "transfer_library", "transfer",
-    "Progress", "clear_screen_cache", "one_blas_thread",
+    "Progress", "clear_screen_cache", "kept_screens", "SCREENS_KEEP", "one_blas_thread", "blas_thread_counts",
+    "Sampler", "TerrainScreen", "ScreenBlock", "rows_product", "chunked_products", "chunked_project", "ROW_PAD",
+    "SCREEN_REL",
 ]

@@ -110,3 +110,52 @@ def test_tests_do_not_need_process_internals_for_scaffolding():
     not inside a process package."""
     for pkg in ("executor", "robot_driver", "sim_bridge", "mocap_bridge", "planner"):
         assert not (REPO / pkg / "harness.py").exists(), f"{pkg}/harness.py: move it to tools/ or tests/"
+
+
+# Underscore names that are public by their library's convention.
+PUBLIC_UNDERSCORE = {"_exit",                                    # os._exit
+                     "_replace", "_asdict", "_fields", "_make"}  # namedtuple's API
+
+
+def private_accesses(path: Path) -> list[str]:
+    """'file:line: expr' for every `obj._name` where obj is not self/cls and `_name` is not
+    defined in the same file (a class reaching into another object, or a module's privates)."""
+    tree = ast.parse(path.read_text(), str(path))
+    own = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            own.add(node.name)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store) \
+                and isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+            own.add(node.attr)
+    out = []
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                and not node.attr.startswith("__")):
+            continue
+        if isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+            continue
+        if node.attr in own or node.attr in PUBLIC_UNDERSCORE:
+            continue
+        name = path.relative_to(REPO) if path.is_relative_to(REPO) else path.name
+        out.append(f"{name}:{node.lineno}: {ast.unparse(node)}")
+    return out
+
+
+def test_the_private_access_walker_sees_one(tmp_path):
+    f = tmp_path / "probe.py"
+    f.write_text("class A:\n    def __init__(self):\n        self._mine = 1\n\n    def same(self, other):\n"
+                 "        return other._mine\n\n\ndef f(bus):\n    return bus._socket, bus.fileno()\n")
+    assert private_accesses(f) == ["probe.py:10: bus._socket"]
+
+
+def test_no_access_to_private_attributes_of_other_objects():
+    """Public seams only: python-can's fileno() and message API, lcm-gen's encode(), methods
+    on the objects that own the state. Tests too go through public names."""
+    found = []
+    for pkg in PACKAGES + ("tests",):
+        for path in sorted((REPO / pkg).rglob("*.py")):
+            if pkg == "lcmtypes":
+                continue                          # lcm-gen's output uses its own privates
+            found += private_accesses(path)
+    assert not found, "private attributes of other objects:\n" + "\n".join(found)

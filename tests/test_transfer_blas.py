@@ -8,7 +8,7 @@ from common.frames import Pose, quat_multiply, quat_normalize
 from common.terrain import load_terrain
 from planner import synthetic
 from planner.features import PCABasis
-from planner.transfer import (CandidateSpec, _products, _project, best_matches, fast_candidates,
+from planner.transfer import (CandidateSpec, best_matches, chunked_products, chunked_project, fast_candidates,
                               reference_candidates, step_features)
 
 
@@ -16,13 +16,13 @@ def test_chunked_products_are_the_product():
     rng = np.random.default_rng(5)
     for m, n in ((171, 6600), (3, 10), (1, 1), (40, 0)):
         A, P = rng.standard_normal((m, 32)), rng.standard_normal((n, 32))
-        assert np.allclose(_products(A, P), A @ P.T, rtol=1e-13, atol=1e-13)
+        assert np.allclose(chunked_products(A, P), A @ P.T, rtol=1e-13, atol=1e-13)
 
 
 def test_chunked_projection_is_the_projection():
     basis = PCABasis.load()
     w = np.random.default_rng(6).normal(0, 0.02, (700, basis.components.shape[1]))
-    assert np.allclose(_project(basis, w), basis.project(w), rtol=1e-12, atol=1e-15)
+    assert np.allclose(chunked_project(basis, w), basis.project(w), rtol=1e-12, atol=1e-15)
 
 
 def test_transformed_is_the_rigid_motion_bit_for_bit():
@@ -56,3 +56,18 @@ def test_fast_matches_are_the_references(course, maybe_shared_terrain):
     assert fast[1] == ref[1] > 0
     assert np.array_equal(fast[0][:, :3], ref[0][:, :3])
     assert np.allclose(fast[0][:, 3:], ref[0][:, 3:], rtol=1e-9, atol=1e-12)
+
+
+def test_transfer_pose_is_the_composition_of_the_frames():
+    """transfer_pose writes F_match o F_step^-1 out: the same motion as composing the Poses."""
+    from common.frames import LocalFrame
+    from planner.transfer import Match, StepFeature, transfer_pose
+    rng = np.random.default_rng(8)
+    for _ in range(50):
+        f = StepFeature(LocalFrame(*rng.uniform(-2, 2, 3), rng.uniform(-3.1, 3.1)), 0.02, np.zeros(32))
+        m = Match(*rng.uniform(-2, 2, 2), rng.uniform(-3.1, 3.1), 0.001, 0.15)
+        got = transfer_pose(f, m)
+        want = LocalFrame(m.x, m.y, m.mean + (f.frame.z - f.mean), m.yaw).pose().compose(f.frame.pose().inverse())
+        p = rng.uniform(-1, 1, (8, 3))
+        assert np.allclose(got.apply(p), want.apply(p), rtol=0, atol=1e-14)
+        assert np.allclose(got.quat, want.quat, rtol=0, atol=1e-15)

@@ -61,12 +61,12 @@ def test_screen_is_kept_per_terrain_and_forgotten_when_the_map_changes(feats, ba
     fresh = T.best_matches(feats, T.fast_candidates(hm, basis, SPEC))
     assert np.array_equal(changed[0][:, :4], fresh[0][:, :4])
     assert not np.array_equal(changed[0][:, 3], first[0][:, 3])
-    # At most _SCREENS_KEEP screens are kept.
+    # At most SCREENS_KEEP screens are kept.
     for course in ("logs1", "steps1", "rocks1"):
         T.fast_best_matches(feats, load_terrain(course), basis, SPEC)
-    assert len(T._SCREENS) == T._SCREENS_KEEP
+    assert T.kept_screens() == T.SCREENS_KEEP
     T.clear_screen_cache()
-    assert not T._SCREENS
+    assert T.kept_screens() == 0
 
 
 def test_transfer_is_the_same_cold_and_warm(basis):
@@ -91,23 +91,28 @@ def test_rows_of_a_padded_product_do_not_depend_on_the_other_rows():
     K = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
     W = rng.normal(0, 0.03, (640, n))
     with T.one_blas_thread():
-        full = T._window_products(W.reshape(640, 1, n), np.arange(640), np.zeros(640, int), K, n)
+        full = np.empty((len(W), K.shape[1]))
+        T.rows_product(W, K, full)
+        # In chunks of 32 rows, as fast_candidates multiplies its windows: the same bits.
+        chunked = np.empty_like(full)
+        for k in range(0, len(W), 32):
+            T.rows_product(W[k:k + 32], K, chunked[k:k + 32])
+        assert np.array_equal(chunked, full)
         for _ in range(100):
             u = np.sort(rng.choice(len(W), int(rng.integers(1, 70)), replace=False))
             out = np.empty((len(u), K.shape[1]))
-            T._rows_product(W[u], K, out)
+            T.rows_product(W[u], K, out)
             assert np.array_equal(out, full[u])
 
 
 def test_one_blas_thread_nests_and_restores():
-    libs = T._openblas_libs()
-    if not libs:
+    before = T.blas_thread_counts()
+    if not before:
         pytest.skip("no OpenBLAS found in this process")
-    get = libs[0][0]
-    before = get()
+    ones = [1] * len(before)
     with T.one_blas_thread():
-        assert get() == 1
+        assert T.blas_thread_counts() == ones
         with T.one_blas_thread():
-            assert get() == 1
-        assert get() == 1
-    assert get() == before
+            assert T.blas_thread_counts() == ones
+        assert T.blas_thread_counts() == ones
+    assert T.blas_thread_counts() == before

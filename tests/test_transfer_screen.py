@@ -54,19 +54,18 @@ def test_float32_distances_are_well_inside_the_bound(course, feats, maybe_shared
     hm = _terrain(course, maybe_shared_terrain)
     basis = PCABasis.load()
     grid, spec = basis.grid, T.CandidateSpec()
-    n, sub, sampler, seen = grid.size, T._commensurate(spec.xy_step, grid), T._Sampler(hm), T._seen(feats)
-    screen = T._TerrainScreen(hm, basis, spec, sub)
-    kernels, c_ones, c_mu = screen.kernels, screen.c_ones, screen.c_mu
+    n = grid.size
+    S = np.array([f.proj for f in feats])
+    S_2, S2 = -2.0 * S, np.einsum("ij,ij->i", S, S)
+    screen = T.TerrainScreen(hm, basis, spec)
     for yaw in spec.yaws()[::4]:
         a, b, x, y = T.lattice(hm, spec, yaw, grid)
         blk, made = screen.block(yaw)
         assert made and np.array_equal(blk.x, x) and np.array_equal(blk.y, y)
-        D32 = blk.P32 @ seen.S_2.T.astype(np.float32) + blk.p2[:, None]
-        _, view, rows, cols = T._lattice_view(hm, sampler, spec, yaw, a, b, sub, grid)
-        o = T._window_products(view, rows, cols, kernels, n)
-        P = o[:, :-1] - o[:, -1:] * c_ones - c_mu
-        D = P @ seen.S_2.T + np.einsum("ij,ij->i", P, P)[:, None]
-        scale = (np.sqrt(seen.S2) + np.sqrt(blk.p2.max() * (1 + 1e-3))) ** 2 + n * screen.zr ** 2
+        D32 = blk.P32 @ S_2.T.astype(np.float32) + blk.p2[:, None]
+        P = screen.full(blk).proj            # float64, as fast_candidates has it
+        D = P @ S_2.T + np.einsum("ij,ij->i", P, P)[:, None]
+        scale = (np.sqrt(S2) + np.sqrt(blk.p2.max() * (1 + 1e-3))) ** 2 + n * screen.zr ** 2
         assert np.all(np.abs(D32 - D) <= T.SCREEN_REL * scale / 20)
 
 
@@ -80,3 +79,44 @@ def test_transfer_uses_the_screen_and_gives_the_reference_library(maybe_shared_t
     assert [[(m.x, m.y, m.yaw) for m in p] for p in fast.matches] == \
         [[(m.x, m.y, m.yaw) for m in p] for p in ref.matches]
     assert sum(1 for p in fast.matches if p) >= 5
+
+
+def _along_ones(basis):
+    """The shipped basis with its first component turned partly along the all-ones vector."""
+    C = basis.components.copy()
+    n = C.shape[1]
+    C[0] = (C[0] + 0.3 / np.sqrt(n)) / np.linalg.norm(C[0] + 0.3 / np.sqrt(n))
+    return PCABasis(C, basis.mean, basis.explained_variance, basis.total_variance, basis.grid, basis.provenance)
+
+
+@pytest.mark.parametrize("along_ones", [False, True])
+def test_screen_with_and_without_the_mean_kernel(along_ones, feats):
+    """The float32 screen leaves out the window-mean kernel only for a basis orthogonal to
+    ones (the shipped one); with a component along ones it keeps it. Either way the
+    distances stay well inside the bound and the matches are fast_candidates' ones."""
+    hm = load_terrain("rocks2")
+    basis = PCABasis.load()
+    if along_ones:
+        basis = _along_ones(basis)
+        src = load_terrain("rocks1,logs1")
+        lib = synthetic.standing_library(src, synthetic.random_poses(src, 24, seed=11))
+        feats = [f for f in T.step_features(lib.steps, src, basis) if not isinstance(f, str)]
+    spec = T.CandidateSpec(xy_step=0.02, yaw_step=np.radians(15))
+    screen = T.TerrainScreen(hm, basis, spec)
+    assert screen.k32.shape[1] == basis.k + (1 if along_ones else 0)
+    n = basis.grid.size
+    S = np.array([f.proj for f in feats])
+    S_2, S2 = -2.0 * S, np.einsum("ij,ij->i", S, S)
+    for yaw in spec.yaws()[::2]:
+        blk, _ = screen.block(yaw)
+        assert blk.P32.shape[1] == basis.k
+        P = screen.full(blk).proj
+        D32 = blk.P32 @ S_2.T.astype(np.float32) + blk.p2[:, None]
+        D = P @ S_2.T + np.einsum("ij,ij->i", P, P)[:, None]
+        scale = (np.sqrt(S2) + np.sqrt(blk.p2.max() * (1 + 1e-3))) ** 2 + n * screen.zr ** 2
+        assert np.all(np.abs(D32 - D) <= T.SCREEN_REL * scale / 20)
+    T.clear_screen_cache()
+    new = T.fast_best_matches(feats, hm, basis, spec, workers=2)
+    fast = T.best_matches(feats, T.fast_candidates(hm, basis, spec))
+    assert new[1] == fast[1] > 0
+    assert np.array_equal(new[0][:, :4], fast[0][:, :4])

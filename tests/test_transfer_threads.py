@@ -6,7 +6,7 @@ import pytest
 from common.terrain import load_terrain
 from planner import synthetic
 from planner.features import PCABasis
-from planner.transfer import (CandidateSpec, Match, _Sampler, best_matches, fast_candidates, reference_candidates,
+from planner.transfer import (CandidateSpec, Match, Sampler, best_matches, fast_candidates, reference_candidates,
                               refine, step_features)
 
 
@@ -44,7 +44,7 @@ def test_refine_does_not_depend_on_the_threads(case):
 
 def test_lean_sampler_is_the_sampler_inside_the_map():
     hm = load_terrain("rocks1")
-    s = _Sampler(hm)
+    s = Sampler(hm)
     rng = np.random.default_rng(3)
     fx = rng.uniform(0, s.nx - 1 - 1e-9, 50_000)
     fy = rng.uniform(0, s.ny - 1 - 1e-9, 50_000)
