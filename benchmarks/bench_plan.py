@@ -135,7 +135,11 @@ def main(argv=None) -> int:
              f"same placements: {'yes' if same_placements(s_fast, s_ref) else 'NO'}"),
         ]
     config = PlanConfig()
-    t_plan, res = timed(lambda: plan_transferred(transferred, modified, start, goal, config), args.repeat)
+    # The search also matches the library's steps where it stands, as the planner does.
+    from planner.graph import anchors_from_library
+    t_anchor, anchors = timed(lambda: anchors_from_library(lib, source), args.repeat)
+    t_plan, res = timed(lambda: plan_transferred(transferred, modified, start, goal, config, anchors=anchors),
+                        args.repeat)
     r = res.report
     planner = FootstepPlanner(modified)
     try:
@@ -153,9 +157,11 @@ def main(argv=None) -> int:
          (f"{len(ref_lib)} matched; fast is {t_ref / max(t_fast, 1e-9):.1f} x faster "
           f"({t_ref / max(t_cold, 1e-9):.1f} x on a new terrain); CPU {ref_st['cpu']:.3f} s")),
         *ship_rows,
+        ("search-time matching: the library's features", f"{t_anchor:8.3f}", f"{len(anchors.steps)} steps"),
         ("graph (edges by the footstep planner)", f"{r['timings_s']['graph']:8.3f}",
          f"{r['graph']['nodes']} nodes, {r['graph']['edges']} edges, {r['graph']['plans_tried']} plans "
-         f"tried ({r['graph']['plans_failed']} failed)"),
+         f"tried ({r['graph']['plans_failed']} failed); {r['graph']['anchored']} steps matched by the search, "
+         f"{r['graph']['anchored_on_path']} on the plan"),
         ("search", f"{r['timings_s']['search']:8.3f}", f"{r['search_expansions']} expansions"),
         ("graph + search", f"{r['timings_s']['graph'] + r['timings_s']['search']:8.3f}",
          f"plan: {r['library_steps']} library steps, {r['planned_steps']} planned"),

@@ -25,7 +25,7 @@ from common.model import standing_pose
 from common.terrain import HeightMap
 
 from .footsteps import FootstepConfig, FootstepPlanner
-from .graph import GraphConfig, build_graph
+from .graph import Anchors, GraphConfig, anchors_from_library, build_graph, placed_step
 from .search import SearchError, search
 
 
@@ -93,9 +93,12 @@ class PlanResult:
 
 def plan_transferred(transferred: Library, terrain: HeightMap, start_feet, goal,
                      config: PlanConfig = PlanConfig(), plan_id: int | None = None,
-                     progress=None, timings: dict | None = None) -> PlanResult:
+                     progress=None, timings: dict | None = None,
+                     anchors: Anchors | None = None) -> PlanResult:
     """Graph and search over a library already on `terrain`, from the stance start_feet
-    (4, 3) to the goal (x, y) within config.tolerance."""
+    (4, 3) to the goal (x, y) within config.tolerance. anchors (the source library,
+    planner.graph.anchors_from_library): the search also places its steps where it stands
+    wherever their terrain feature matches (GraphConfig.anchor)."""
     timings = dict(timings or {})
     start = np.asarray(start_feet, float).reshape(4, 3)
     if not np.all(np.isfinite(start)):
@@ -111,18 +114,28 @@ def plan_transferred(transferred: Library, terrain: HeightMap, start_feet, goal,
     # The search aims inside the goal region by a margin: the executor checks the full
     # tolerance against the feet it measures, which land within a cm or two of the plan's.
     aim = max(config.tolerance - config.goal_margin, 0.5 * config.tolerance)
-    graph = build_graph(S, F, start, g_xy, aim, planner, config.graph, progress)
+    legs = [(s.swing_legs() or [-1])[0] for s in steps]
+    graph = build_graph(S, F, start, g_xy, aim, planner, config.graph, progress, anchors, legs)
     timings["graph"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
         found = search(graph, config.graph.planned_step_cost, config.footsteps.max_stride,
-                       config.graph.recorded_step_cost)
+                       config.graph.recorded_step_cost,
+                       weight=config.graph.anchor.weight if graph.expand is not None else 1.0)
     except SearchError as e:
         raise PlanError(f"{e} ({len(steps)} steps in the library)") from None
     timings["search"] = time.perf_counter() - t0
     out, path = [], []
     for item in found.items:
-        if item.kind == "library":
+        if item.kind == "library" and item.step >= len(steps):
+            # Matched by the search where it stood (planner.graph.anchored_steps).
+            p = graph.node_info(item.step)["placement"]
+            st = placed_step(anchors, p)
+            out.append(st)
+            path.append({"step": len(out) - 1, "origin": st.origin, "library_step": None, "anchored": True,
+                         "source_library": st.source_library, "source_step": int(st.source_step),
+                         "score": round(p.score, 6), "fit": round(p.fit, 4)})
+        elif item.kind == "library":
             st = steps[item.step]
             out.append(st)
             path.append({"step": len(out) - 1, "origin": st.origin, "library_step": int(item.step),
@@ -136,16 +149,20 @@ def plan_transferred(transferred: Library, terrain: HeightMap, start_feet, goal,
                   source=f"plan from {transferred.name or 'a library'}",
                   meta={"goal": [float(g_xy[0]), float(g_xy[1])], "tolerance": config.tolerance},
                   plan_id=pid, goal=np.array([g_xy[0], g_xy[1], z]), goal_tolerance=config.tolerance)
-    edges = [{"from": int(a) if a < graph.n_steps else ("start" if a == graph.START else "goal"),
-              "to": int(e.to) if e.to < graph.n_steps else "goal",
-              "planned_steps": e.planned_steps, "cost": round(float(e.cost), 4)}
+    def name(node):
+        info = graph.node_info(node)
+        if info is not None:
+            return f"{info['kind']} {node - graph.GOAL}"
+        return int(node) if node < graph.n_steps else ("start" if node == graph.START else "goal")
+    edges = [{"from": name(a), "to": name(e.to), "planned_steps": e.planned_steps, "cost": round(float(e.cost), 4)}
              for a, e in zip(found.nodes[:-1], found.edges)]
     report = {
         "plan_id": pid, "goal": [float(g_xy[0]), float(g_xy[1])], "tolerance": config.tolerance,
         "steps": len(out), "library_steps": found.library_steps, "planned_steps": found.planned_steps,
         "cost": round(float(found.cost), 4), "path": path, "edges": edges,
-        "graph": {"nodes": graph.n_steps + 2, "edges": graph.n_edges(), "plans_tried": graph.plans_tried,
-                  "plans_failed": graph.plans_failed},
+        "graph": {"nodes": graph.n_steps + 2 + len(graph.extra), "edges": graph.n_edges(),
+                  "plans_tried": graph.plans_tried, "plans_failed": graph.plans_failed,
+                  "anchored": graph.n_anchored, "anchored_on_path": sum(1 for p in path if p.get("anchored"))},
         "search_expansions": found.expansions,
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
     }
@@ -155,17 +172,30 @@ def plan_transferred(transferred: Library, terrain: HeightMap, start_feet, goal,
 def plan_from_library(library: Library, source: HeightMap, terrain: HeightMap, start_feet, goal,
                       config: PlanConfig = PlanConfig(), basis=None, plan_id: int | None = None,
                       progress=None, transfer_kw: dict | None = None) -> PlanResult:
-    """Transfer `library` (recorded on `source`) onto `terrain`, then plan_transferred."""
+    """Transfer `library` (recorded on `source`) onto `terrain`, then plan_transferred, with
+    the search matching the library's steps where it stands too (GraphConfig.anchor)."""
+    from .features import PCABasis
     from .transfer import transfer_library
     check_goal(terrain, goal, config.tolerance)
     t0 = time.perf_counter()
+    basis = basis if basis is not None else PCABasis.load()
     transferred, treport = transfer_library(library, source, terrain, basis, **(transfer_kw or {}))
     dt = time.perf_counter() - t0
-    if len(transferred) == 0:
+    anchors = None
+    if config.graph.anchor.enabled:
+        t1 = time.perf_counter()
+        threshold = config.graph.anchor.threshold
+        if threshold is None:
+            threshold = (transfer_kw or {}).get("threshold")
+        anchors = anchors_from_library(library, source, basis, threshold)
+        dt_anchor = time.perf_counter() - t1
+    elif len(transferred) == 0:
         raise PlanError(f"no step of {library.name or 'the library'} ({len(library)} steps) matched on "
                         f"{terrain.name}: nothing to plan with")
-    res = plan_transferred(transferred, terrain, start_feet, goal, config, plan_id, progress,
-                           {"transfer": dt})
+    # Nothing placed by transfer: the search may still match steps where it stands, and the
+    # footstep planner's plan is in the graph, so the library never does worse than it.
+    timings = {"transfer": dt} if anchors is None else {"transfer": dt, "anchors": dt_anchor}
+    res = plan_transferred(transferred, terrain, start_feet, goal, config, plan_id, progress, timings, anchors)
     res.report["transfer"] = {"matched": len(transferred), "of": len(library)}
     return res
 

@@ -27,8 +27,8 @@ class SearchError(TrajlibError):
 
 @dataclass
 class PathItem:
-    kind: str                   # "library" (a transferred step: its index) or "planned"
-    step: int                   # index of the transferred step, -1 for planned steps
+    kind: str                   # "library" (a transferred step or one matched by the search) or "planned"
+    step: int                   # its graph node (a transferred step's index), -1 for planned steps
     planned: object = None      # planner.footsteps.PlannedStep for planned items
 
 
@@ -53,17 +53,22 @@ class SearchResult:
 def progress_bound(graph: TopologicalGraph, planned_step_cost: float, max_stride: float,
                    recorded_step_cost: float = 1.0) -> float:
     """The most the stance centre can move towards the goal per unit of cost."""
-    rec = 0.0
+    rec = graph.max_progress / recorded_step_cost       # steps the search matches as it goes
     if graph.n_steps:
         d = graph.step_final[:, :, :2].mean(axis=1) - graph.step_start[:, :, :2].mean(axis=1)
-        rec = float(np.linalg.norm(d, axis=1).max()) / recorded_step_cost
+        rec = max(rec, float(np.linalg.norm(d, axis=1).max()) / recorded_step_cost)
     return max(rec, 0.25 * max_stride / planned_step_cost, 1e-6)
 
 
 def search(graph: TopologicalGraph, planned_step_cost: float, max_stride: float,
-           recorded_step_cost: float = 1.0, max_expansions: int = 100000) -> SearchResult:
+           recorded_step_cost: float = 1.0, max_expansions: int = 100000,
+           weight: float = 1.0) -> SearchResult:
+    """A* from START to GOAL; weight > 1 inflates the heuristic (weighted A*: a path at most
+    that factor above the cheapest, found with fewer expansions). Whatever the weight, the
+    path costs no more than any edge START -> GOAL (the footstep planner's own plan): the
+    goal leaves the queue at the lowest cost it was reached by."""
     t0 = time.perf_counter()
-    rate = progress_bound(graph, planned_step_cost, max_stride, recorded_step_cost)
+    rate = progress_bound(graph, planned_step_cost, max_stride, recorded_step_cost) / weight
 
     def h(node):
         if node == graph.GOAL:
@@ -88,15 +93,16 @@ def search(graph: TopologicalGraph, planned_step_cost: float, max_stride: float,
         expansions += 1
         if expansions > max_expansions:
             break
-        for e in graph.edges.get(node, ()):
+        for e in graph.out_edges(node, g):
             ng = g + e.cost
             if ng < best.get(e.to, math.inf) - 1e-12:
                 best[e.to] = ng
                 parent[e.to] = (node, e)
                 tie += 1
                 heapq.heappush(heap, (ng + h(e.to), tie, ng, e.to))
+    nodes = graph.n_steps + 2 + len(graph.extra)
     raise SearchError(f"no path to the goal ({graph.goal[0]:.2f}, {graph.goal[1]:.2f}) within "
-                      f"{graph.tolerance:.2f} m: {expansions} of {graph.n_steps + 2} nodes expanded, "
+                      f"{graph.tolerance:.2f} m: {expansions} of {nodes} nodes expanded, "
                       f"{graph.n_edges()} edges")
 
 
@@ -112,6 +118,6 @@ def _result(graph, parent, cost, expansions, elapsed) -> SearchResult:
     for e in edges:
         if e.plan is not None:
             items += [PathItem("planned", -1, s) for s in e.plan.steps]
-        if e.to != graph.GOAL:
+        if graph.is_step(e.to):
             items.append(PathItem("library", e.to))
     return SearchResult(nodes, edges, items, cost, expansions, elapsed)

@@ -66,6 +66,7 @@ class PlannerService:
         self.cfg = config
         self.basis = basis
         self._transferred: dict = {}
+        self._anchors = None             # the library as the search matches it (anchors())
         self.transfer_s = 0.0
 
     # -- inputs
@@ -116,6 +117,18 @@ class PlannerService:
             self._transferred[key] = lib
         return self._transferred[key]
 
+    def anchors(self):
+        """The source library as the search matches it where it stands (planner.graph
+        anchors_from_library; built once), or None: no library, or matching switched off."""
+        if self.library is None or not self.cfg.plan.graph.anchor.enabled:
+            return None
+        if self._anchors is None:
+            from .graph import anchors_from_library
+            threshold = self.cfg.plan.graph.anchor.threshold
+            self._anchors = anchors_from_library(self.library, self.source, self.basis,
+                                                 self.cfg.transfer_threshold if threshold is None else threshold)
+        return self._anchors
+
     def plan(self, goal: Goal, start_feet, cancelled=lambda: False, plan_id: int | None = None) -> Outcome:
         """Plan from start_feet to the goal; Outcome DONE with the library, or FAILED with
         the reason. `cancelled()` is polled between graph nodes: True raises Cancelled."""
@@ -133,7 +146,7 @@ class PlannerService:
                 raise PlanError(f"no step of {self.library.name or 'the library'} ({len(self.library)} steps) "
                                 f"matched on {self.terrain.name}: nothing to plan with")
             res = plan_transferred(lib, self.terrain, start_feet, goal.pos, cfg, plan_id, progress,
-                                   {"transfer": transfer_s})
+                                   {"transfer": transfer_s}, self.anchors())
         except Cancelled:
             raise
         except TrajlibError as e:           # PlanError, and what transfer or the graph raise

@@ -112,10 +112,15 @@ def test_the_command_writes_plan_report_and_figure(tmp_path, walks):
 
 
 def test_no_step_left_after_transfer_is_a_clear_failure(walks):
+    """Without search-time matching (GraphConfig.anchor) nothing is left to plan with; with it
+    (the default) the plan is the footstep planner's (tests/test_anchor.py)."""
+    from planner.graph import AnchorConfig, GraphConfig
+    from planner.plan import PlanConfig
     source = load_terrain(SOURCE)
     other = load_terrain("steps1,steps1")
     with pytest.raises(PlanError, match="nothing to plan with"):
         plan_from_library(walks, source, other, nominal_stance(other, 0.25, Y, 0.0), (1.0, Y),
+                          PlanConfig(graph=GraphConfig(anchor=AnchorConfig(enabled=False))),
                           transfer_kw={"threshold": 0.0})
     with pytest.raises(PlanError, match="off the map"):
         plan_transferred(Library([]), other, nominal_stance(other, 0.25, Y, 0.0), (3.0, Y))
