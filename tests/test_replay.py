@@ -4,7 +4,9 @@ core in shadow mode, gives the same commands; a changed core is reported as diff
 import dataclasses
 import signal
 import subprocess
+import time
 
+import lcm
 import pytest
 
 from common.terrain import load_terrain
@@ -34,7 +36,14 @@ def recorded(tmp_path_factory):
         run = stack.run(parse_script("0 0.06 0 0\n4 0 0 0\n5 0 0 0\n"))
     finally:
         second.send_signal(signal.SIGINT)
-        second.wait(timeout=10)
+        # lcm-logger looks at its SIGINT when a message arrives, and the stack has stopped
+        # publishing: wake it (a channel the replay does not read).
+        wake = lcm.LCM(stack.url)
+        deadline = time.monotonic() + 10.0
+        while second.poll() is None and time.monotonic() < deadline:
+            wake.publish("TEST_LOGGER_WAKE", b"")
+            time.sleep(0.05)
+        second.wait(timeout=5)
     assert run.stood_after is not None, run.output[-3000:]
     terrain = load_terrain(COURSE)
     reports = [replay(folder / name, ExecutorConfig(), terrain) for name in ("stack.lcmlog", "second.lcmlog")]
