@@ -148,8 +148,8 @@ def test_log_replays_with_lcm_logplayer(tmp_path, lcm_url):
     got = []
     bus.subscribe("EXECUTOR_STATUS", executor_status_t, lambda m, ch: got.append(m))
     bus.start()
-    from tools.record import logger_executable
-    player = str(logger_executable()).replace("lcm-logger", "lcm-logplayer")
+    from tools.record import lcm_tool
+    player = lcm_tool("lcm-logplayer")
     proc = subprocess.run([player, "--speed=4", f"--lcm-url={lcm_url}", str(run.log)],
                           capture_output=True, text=True, timeout=60)
     time.sleep(0.5)

@@ -17,9 +17,20 @@ from common.bus import lcm_url
 from common.rate import add_rt_priority_option, set_realtime
 
 
+def lcm_tool(name: str) -> str:
+    """The LCM program `name` (lcm-logger, lcm-logplayer) itself: the binary the lcm wheel
+    ships (lcm.LCM_BIN_DIR), not the pip script of the same name beside sys.executable,
+    which runs it as a child and so stands between the program and the signals sent to it
+    (a SIGINT the script ignored left the logger recording, orphaned); else on PATH."""
+    import lcm
+    exe = Path(getattr(lcm, "LCM_BIN_DIR", "")) / name
+    if exe.is_file() and os.access(exe, os.X_OK):
+        return str(exe.resolve())
+    return shutil.which(name) or name
+
+
 def logger_executable() -> str:
-    exe = Path(sys.executable).with_name("lcm-logger")
-    return str(exe) if exe.exists() else (shutil.which("lcm-logger") or "lcm-logger")
+    return lcm_tool("lcm-logger")
 
 
 def main(argv=None) -> int:
