@@ -526,10 +526,7 @@ def _windows(sampler, x, y, yaw, grid: FeatureGrid):
     c, s = np.cos(yaw).ravel(), np.sin(yaw).ravel()
     u, v = grid.u[None, :], grid.v[:, None]
     out = np.empty((x.size, grid.size))
-    step = max(1, SAMPLE_CHUNK // grid.size)
-    work = _work(min(x.size, step) * grid.size)
-    for k in range(0, x.size, step):
-        sl = slice(k, k + step)
+    for sl, work in _frame_chunks(x.size, grid):
         cc, ss = c[sl, None, None], s[sl, None, None]
         m = len(cc) * grid.size
         fx = np.subtract(x[sl, None, None] + cc * u, ss * v, out=work.fx[:m].reshape(-1, grid.ny, grid.nx))
@@ -540,6 +537,15 @@ def _windows(sampler, x, y, yaw, grid: FeatureGrid):
         fy *= sampler.idy
         sampler.at(fx, fy, out[sl].reshape(fx.shape), work)
     return out.reshape(*shape, grid.size)
+
+
+def _frame_chunks(n: int, grid: FeatureGrid):
+    """(slice, work buffers) over n frames, SAMPLE_CHUNK sample points at a time, the buffers
+    allocated once for all the chunks."""
+    step = max(1, SAMPLE_CHUNK // grid.size)
+    work = _work(min(n, step) * grid.size)
+    for k in range(0, n, step):
+        yield slice(k, k + step), work
 
 
 def _frame_windows(sampler, x, y, yaw, grid: FeatureGrid):
@@ -556,10 +562,7 @@ def _frame_windows(sampler, x, y, yaw, grid: FeatureGrid):
     c, s = np.cos(yaw), np.sin(yaw)
     u, v = grid.u[None, None, :], grid.v[None, :, None]
     out = np.empty((x.size, grid.ny, grid.nx))
-    step = max(1, SAMPLE_CHUNK // grid.size)
-    work = _work(min(x.size, step) * grid.size)
-    for k in range(0, x.size, step):
-        sl = slice(k, k + step)
+    for sl, work in _frame_chunks(x.size, grid):
         cc, ss = c[sl, None, None], s[sl, None, None]
         m = len(cc) * grid.size
         fx = np.add(((x[sl] - sampler.x0) * sampler.idx)[:, None, None] + (cc * sampler.idx) * u,
