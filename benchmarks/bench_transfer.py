@@ -2,8 +2,8 @@
 
 A 171-step library (standing stances walking along a course, planner/synthetic.py) is
 matched onto a four-board course (about 2.44 m x 0.61 m: the real boards B, C, D, W when
-they are there, else the project's own rocks1, logs1, rocks2, steps1) with candidates at
-1 cm and 5 degrees. Prints wall time (best of --repeat for the fast matcher), CPU time,
+they are there, else the project's own rocks1, logs1, rocks2, steps1) with the transfer's
+default candidates (1.2 cm and 5 degrees). Prints wall time (best of --repeat for the fast matcher), CPU time,
 peak traced memory (tracemalloc, a separate run) and the ratio, and checks that both give
 identical matches; then `fast_best_matches` (what transfer uses: the float32 screen, on a
 new terrain and with its screen kept). `trajlib bench transfer` or
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
 
     hm = _course(args)
     basis = PCABasis.load()
-    spec = CandidateSpec(0.01, float(np.radians(5)), float(np.pi / 4))
+    spec = CandidateSpec()                  # the transfer's defaults
     t0 = time.perf_counter()
     lib = synthetic.course_library(hm, n=args.steps)
     t_lib = time.perf_counter() - t0
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     xmin, xmax, ymin, ymax = hm.extent
     print(f"course {hm.name}: {xmax - xmin:.2f} m x {ymax - ymin:.2f} m, {hm.shape[1]} x {hm.shape[0]} samples; "
           f"library {len(lib)} steps (made in {t_lib:.1f} s); {n_cand} candidates "
-          f"({len(spec.yaws())} yaws, 1 cm, 5 deg); basis {basis.k} components")
+          f"({len(spec.yaws())} yaws, {spec.xy_step * 100:g} cm, {np.degrees(spec.yaw_step):g} deg); basis {basis.k} components")
 
     rows = []
     fast = _timed(lambda: _run(feats, hm, basis, spec, "fast", args.workers), args.repeat)

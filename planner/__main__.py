@@ -46,7 +46,8 @@ PROG = "trajlib planner"
 
 
 def add_transfer(sub):
-    from .transfer import DEFAULT_THRESHOLD, DEFAULT_THRESHOLD_LATTICE
+    from .transfer import DEFAULT_THRESHOLD, DEFAULT_THRESHOLD_LATTICE, CandidateSpec
+    spec = CandidateSpec()
     p = sub.add_parser("transfer", help="match library steps to a new terrain by local height features",
                        description="Transfer step libraries to a new terrain (paper, section V). Each step's "
                        "local height profile on the terrain it was recorded on is matched against candidate "
@@ -68,9 +69,11 @@ def add_transfer(sub):
     p.add_argument("--threshold", type=float, default=None,
                    help=f"largest accepted squared PCA distance, m^2 (default {DEFAULT_THRESHOLD}, with "
                    f"--no-refine {DEFAULT_THRESHOLD_LATTICE}; docs/transfer.md)")
-    p.add_argument("--xy-step", type=float, default=0.01, help="candidate spacing, m (default %(default)s)")
-    p.add_argument("--yaw-step", type=float, default=5.0, help="candidate yaw step, degrees (default %(default)s)")
-    p.add_argument("--yaw-limit", type=float, default=45.0,
+    p.add_argument("--xy-step", type=float, default=spec.xy_step,
+                   help="candidate spacing, m (default %(default)s)")
+    p.add_argument("--yaw-step", type=float, default=round(float(np.degrees(spec.yaw_step)), 6),
+                   help="candidate yaw step, degrees (default %(default)s)")
+    p.add_argument("--yaw-limit", type=float, default=round(float(np.degrees(spec.yaw_limit)), 6),
                    help="candidates within this many degrees of +x (default %(default)s)")
     p.add_argument("--method", choices=("fast", "reference"), default="fast",
                    help="fast (FFT-free lattice correlation) or reference (direct sampling); same matches")

@@ -18,7 +18,8 @@ Two matchers produce the same candidates and the same projections:
 
 - `reference_candidates` samples every candidate's 464 heights from the map (clear, slow);
 - `fast_candidates` resamples the map once per yaw onto a grid aligned with that yaw whose
-  spacing g divides both the feature spacing (0.012 m) and xy_step (0.002 m for 1 cm),
+  spacing g divides both the feature spacing (0.012 m) and xy_step (g = 0.012 m for the
+  default 1.2 cm, shifted half a spacing along y; 0.002 m for 1 cm),
   with the same bilinear interpolation of the original map, so every window of every
   candidate is a strided sub-array of that grid; all projections of one yaw are then one
   matrix product (the correlation of the rotated map with each basis vector as a 29 x 16
@@ -44,7 +45,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -77,9 +78,12 @@ LATTICE_SLACK = 6.0
 
 @dataclass(frozen=True)
 class CandidateSpec:
-    """Where candidate local frames are laid on the new map."""
+    """Where candidate local frames are laid on the new map.
 
-    xy_step: float = 0.01
+    xy_step defaults to the feature grid's spacing: the fast matcher's rotated grid is then
+    the feature grid itself, sampled once per point (docs/transfer.md, Candidates)."""
+
+    xy_step: float = 0.012
     yaw_step: float = float(np.radians(5.0))
     yaw_limit: float = float(np.pi / 4)
 
@@ -195,14 +199,30 @@ def reference_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = C
         yield CandidateBlock(float(yaw), a, b, x, y, mean, proj)
 
 
-def _commensurate(step: float, grid: FeatureGrid, max_q: int = 120):
-    """(q, m): a grid spacing g = spacing / q with step = m g and the window centre on it."""
+class Subgrid(NamedTuple):
+    """The rotated grid of the fast matcher for one feature grid and lattice step: spacing
+    g = spacing / q, the lattice step m g; grid point (kx, ky) at centre + R(yaw) ((kx + hx) g,
+    (ky + hy) g); the window of lattice point (a, b) starts at grid point (a m - ox, b m - oy).
+
+    hx (hy) is 1/2 where the window has an even number of samples along x (y) and q is odd:
+    its centre, a lattice point, then falls midway between samples, and the grid is shifted
+    by half a spacing so that the samples are on it."""
+
+    q: int
+    m: int
+    ox: int
+    oy: int
+    hx: float
+    hy: float
+
+
+def _commensurate(step: float, grid: FeatureGrid, max_q: int = 120) -> Subgrid | None:
+    """The coarsest `Subgrid` with step = m g and spacing = q g (None if q > max_q)."""
     for q in range(1, max_q + 1):
-        if (q * (grid.nx - 1)) % 2 or (q * (grid.ny - 1)) % 2:
-            continue
         m = step * q / grid.spacing
         if m >= 0.5 and abs(m - round(m)) < 1e-6:
-            return q, int(round(m))
+            ox, oy = -(-q * (grid.nx - 1) // 2), -(-q * (grid.ny - 1) // 2)      # ceil
+            return Subgrid(q, int(round(m)), ox, oy, ox - q * (grid.nx - 1) / 2, oy - q * (grid.ny - 1) / 2)
     return None
 
 
@@ -382,6 +402,38 @@ class Sampler:
         up -= lo
         up *= fy
         np.add(up, lo, out=out)
+
+    def at_inside_grad(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray, gx: np.ndarray, gy: np.ndarray,
+                       work: _Work | None = None) -> None:
+        """`at_inside` and the interpolant's derivatives along x and y (per metre) at the same
+        points: into out, gx and gy (fx and fy are overwritten)."""
+        nx, zf = self.nx, self.zf
+        ix, k, lo, hi, up = (work or _work(fx.size)).views(fx.shape)
+        np.copyto(ix, fx, casting="unsafe")
+        np.copyto(k, fy, casting="unsafe")
+        fx -= ix
+        fy -= k
+        k *= nx
+        k += ix
+        np.take(zf, k, mode="clip", out=lo)
+        np.take(self.zf1, k, mode="clip", out=hi)
+        hi -= lo                                     # z10 - z00
+        np.take(self.zfn1, k, mode="clip", out=up)
+        np.take(self.zfn, k, mode="clip", out=gy)
+        up -= gy                                     # z11 - z01
+        # d/dfx = (1 - fy) (z10 - z00) + fy (z11 - z01)
+        np.subtract(up, hi, out=gx)
+        gx *= fy
+        gx += hi
+        gx *= self.idx
+        hi *= fx
+        lo += hi                                     # the lower edge at fx
+        up *= fx
+        up += gy                                     # the upper edge at fx
+        np.subtract(up, lo, out=gy)                  # d/dfy
+        np.multiply(gy, fy, out=out)
+        out += lo
+        gy *= self.idy
 
 
 @dataclass
@@ -573,9 +625,42 @@ def _frame_windows(sampler, x, y, yaw, grid: FeatureGrid):
     return out.reshape(*shape, grid.size)
 
 
-def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64):
-    """Z[ky - ky0, kx - kx0]: the map sampled at centre + R(yaw) (kx, ky) g where on the map
-    (computed in float64, stored as `dtype`).
+#: Forward-difference steps (m, m, rad) of `_frame_windows_grad` on a map whose axes are not
+#: regular: small against the map's cells, where the bilinear interpolant is linear.
+SLOPE_STEPS = (1e-6, 1e-6, 1e-5)
+
+
+def _frame_windows_grad(sampler, x, y, yaw, grid: FeatureGrid):
+    """`_frame_windows` (frames (n,)) and the derivatives of every height with respect to the
+    frame's x, y and yaw: (w, dw) of shapes (n, size) and (n, 3, size); the interpolant's
+    slopes on a regular map, forward differences (SLOPE_STEPS) on another."""
+    x, y, yaw = (np.asarray(a, dtype=float).ravel() for a in (x, y, yaw))
+    if not sampler.regular:
+        w = _frame_windows(sampler, x, y, yaw, grid)
+        dw = np.stack([(_frame_windows(sampler, x + ex, y + ey, yaw + eq, grid) - w) / (ex + ey + eq)
+                       for ex, ey, eq in np.diag(SLOPE_STEPS)], axis=1)
+        return w, dw
+    c, s = np.cos(yaw), np.sin(yaw)
+    u, v = grid.u[None, None, :], grid.v[None, :, None]
+    w = np.empty((x.size, grid.ny, grid.nx))
+    dw = np.empty((x.size, 3, grid.ny, grid.nx))
+    for sl, work in _frame_chunks(x.size, grid):
+        cc, ss = c[sl, None, None], s[sl, None, None]
+        m = len(cc) * grid.size
+        fx = np.add(((x[sl] - sampler.x0) * sampler.idx)[:, None, None] + (cc * sampler.idx) * u,
+                    (ss * -sampler.idx) * v, out=work.fx[:m].reshape(-1, grid.ny, grid.nx))
+        fy = np.add(((y[sl] - sampler.y0) * sampler.idy)[:, None, None] + (ss * sampler.idy) * u,
+                    (cc * sampler.idy) * v, out=work.fy[:m].reshape(fx.shape))
+        gx, gy = dw[sl, 0], dw[sl, 1]
+        sampler.at_inside_grad(fx, fy, w[sl], gx, gy, work)
+        # A sample at (u, v) in the frame moves by (-s u - c v, c u - s v) per radian of yaw.
+        np.add(gx * (-ss * u - cc * v), gy * (cc * u - ss * v), out=dw[sl, 2])
+    return w.reshape(x.size, grid.size), dw.reshape(x.size, 3, grid.size)
+
+
+def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64, half=(0.0, 0.0)):
+    """Z[ky - ky0, kx - kx0]: the map sampled at centre + R(yaw) (kx + hx, ky + hy) g where on
+    the map (half = (hx, hy); computed in float64, stored as `dtype`).
 
     Rows are sampled in bands of about SAMPLE_CHUNK points, each over the smallest range
     of kx holding the on-map points of all its rows (a few points beyond the map get
@@ -586,7 +671,8 @@ def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64):
     xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
     ky = np.arange(ky0, ky1 + 1)
     c, s = np.cos(yaw), np.sin(yaw)
-    eta = ky * g
+    hx, hy = half
+    eta = (ky + hy) * g
     # Per row of the grid, the range of kx on the map: x and y each bound xi by a slab.
     lo = np.full(len(ky), float(kx0))
     hi = np.full(len(ky), float(kx1))
@@ -594,7 +680,7 @@ def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64):
     for coef, base, bmin, bmax in ((c, xc - s * eta, xmin, xmax), (s, yc + c * eta, ymin, ymax)):
         if abs(coef) < 1e-15:
             continue
-        e1, e2 = (bmin - tol - base) / (coef * g), (bmax + tol - base) / (coef * g)
+        e1, e2 = (bmin - tol - base) / (coef * g) - hx, (bmax + tol - base) / (coef * g) - hx
         lo = np.maximum(lo, np.minimum(e1, e2))
         hi = np.minimum(hi, np.maximum(e1, e2))
     lo, hi = np.ceil(lo - 1e-9).astype(np.intp), np.floor(hi + 1e-9).astype(np.intp)
@@ -609,18 +695,19 @@ def _rotated_grid(hm, sampler, yaw, g, kx0, kx1, ky0, ky1, dtype=np.float64):
             continue
         t0, t1 = int(lo[r0:r1][on].min()), int(hi[r0:r1][on].max())
         _grid_heights(hm, sampler, yaw, g, np.arange(t0, t1 + 1), ky[r0:r1, None],
-                      Z[r0:r1, t0 - kx0:t1 - kx0 + 1], work)
+                      Z[r0:r1, t0 - kx0:t1 - kx0 + 1], work, half)
     return Z
 
 
-def _grid_heights(hm, sampler, yaw, g, kx, ky, out, work: _Work | None = None) -> None:
-    """Heights at the grid points centre + R(yaw) (kx, ky) g (integer arrays broadcasting to
+def _grid_heights(hm, sampler, yaw, g, kx, ky, out, work: _Work | None = None, half=(0.0, 0.0)) -> None:
+    """Heights at the grid points centre + R(yaw) (kx + hx, ky + hy) g (kx, ky: integer arrays
+    broadcasting to
     out's shape) into `out`: elementwise arithmetic, so a point gets the same value whatever
     the call (a band of `_rotated_grid` or the windows of `TerrainScreen.products`)."""
     xmin, xmax, ymin, ymax = hm.extent
     xc, yc = (xmin + xmax) / 2, (ymin + ymax) / 2
     c, s = np.cos(yaw), np.sin(yaw)
-    xi, eta = kx * g, ky * g
+    xi, eta = (kx + half[0]) * g, (ky + half[1]) * g
     if sampler.regular:
         # Fractional map indices are affine in (kx, ky): the eta and xi terms are made on
         # their own (small) axes and summed into the full array in one pass each.
@@ -791,8 +878,8 @@ class TerrainScreen:
         if P32.shape[1] > len(self.c_mu32):
             P32 = P32[:, :-1] - P32[:, -1:] * self.c_ones32
         P32 -= self.c_mu32
-        q, m = self.sub
-        kx0, ky0 = int(a.min()) * m - q * (grid.nx - 1) // 2, int(b.min()) * m - q * (grid.ny - 1) // 2
+        sub = self.sub
+        kx0, ky0 = int(a.min()) * sub.m - sub.ox, int(b.min()) * sub.m - sub.oy
         blk = ScreenBlock(key, x, y, rows, cols, kx0, ky0, P32, np.einsum("ij,ij->i", P32, P32))
         self.blocks[key] = blk
         return blk, True
@@ -811,7 +898,8 @@ class TerrainScreen:
             kx = (blk.kx0 + blk.cols[uc])[:, None, None] + ii
             ky = (blk.ky0 + blk.rows[uc])[:, None, None] + jj
             w = np.empty((len(uc), grid.ny, grid.nx))
-            _grid_heights(self.hm, self.sampler, blk.yaw, grid.spacing / q, kx, ky, w, work)
+            _grid_heights(self.hm, self.sampler, blk.yaw, grid.spacing / q, kx, ky, w, work,
+                          (self.sub.hx, self.sub.hy))
             rows_product(w.reshape(-1, n), self.kernels, out[k:k + len(uc)])
         return out
 
@@ -867,12 +955,12 @@ def kept_screens() -> int:
 def _lattice_view(hm, sampler, spec, yaw, a, b, sub, grid, dtype=np.float64):
     """The grid of the candidates at `yaw` and its window view: (Z, view, rows, cols),
     candidate i's raw window being view[rows[i], cols[i]] (ny, nx), a strided sub-array of Z."""
-    q, m = sub
+    q, m, ox, oy = sub.q, sub.m, sub.ox, sub.oy
     g = grid.spacing / q
-    ox, oy = q * (grid.nx - 1) // 2, q * (grid.ny - 1) // 2
     a0, b0 = int(a.min()), int(b.min())
-    Z = _rotated_grid(hm, sampler, yaw, g, a0 * m - ox, int(a.max()) * m + ox,
-                      b0 * m - oy, int(b.max()) * m + oy, dtype)
+    # The last window of a row ends (nx - 1) q after it starts, at a m - ox + (nx - 1) q.
+    Z = _rotated_grid(hm, sampler, yaw, g, a0 * m - ox, int(a.max()) * m - ox + (grid.nx - 1) * q,
+                      b0 * m - oy, int(b.max()) * m - oy + (grid.ny - 1) * q, dtype, (sub.hx, sub.hy))
     return Z, _window_view(Z, q, grid), (b - b0) * m, (a - a0) * m
 
 
@@ -1256,14 +1344,23 @@ def multi_matches(feats: Sequence[StepFeature], blocks: Iterator[CandidateBlock]
     return out, len(X)
 
 
+#: Refinement: compass rounds from the lattice pose (coarse, they can leave a shallow basin),
+#: then Levenberg-Marquardt iterations on the PCA residual (docs/transfer.md, Refinement).
+REFINE_COMPASS, REFINE_LM = 2, 6
+
+
 @one_blas_thread()
 def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABasis,
-           spec: CandidateSpec, iterations: int = 10, workers: int | None = None) -> list[Match]:
-    """Improve matches below the candidate lattice by a batched compass search in (x, y, yaw).
+           spec: CandidateSpec, iterations: int = REFINE_COMPASS, polish: int = REFINE_LM,
+           workers: int | None = None) -> list[Match]:
+    """Improve matches below the candidate lattice: a batched compass search in (x, y, yaw),
+    then a damped Gauss-Newton (Levenberg-Marquardt) descent of the same score.
 
-    Starts at half the lattice steps and halves a step size when no move improves the
-    score; moves keep the window on the map and the yaw within the limit. Matches move
-    together, so the cost is one sampling call per iteration; they are split among
+    The compass starts at half the lattice steps and halves a step size when no move
+    improves the score (`iterations` rounds); Levenberg-Marquardt then takes `polish` steps
+    from the window's derivatives, each at most half a lattice step. Moves keep the window on
+    the map and the yaw within the limit, and a step is taken only if it lowers the score.
+    Matches move together, so the cost is one sampling call per round; they are split among
     `workers` threads (default: the cores, at most 4). Each match's search is on its own
     row, so the split changes no result.
     """
@@ -1275,32 +1372,47 @@ def refine(matches: list[tuple[int, Match]], feats, hm: HeightMap, basis: PCABas
     sampler = Sampler(hm)
     workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     parts = np.array_split(np.arange(len(P)), min(workers, max(1, len(P) // 16)))
+
+    def one(ix):
+        p, sc = _compass(P[ix], score[ix], S[ix], sampler, basis, spec, iterations)
+        if polish:
+            p, sc = _levenberg_marquardt(p, sc, S[ix], sampler, basis, spec, polish)
+        return p, sc, _frame_windows(sampler, p[:, 0], p[:, 1], p[:, 2], basis.grid).mean(axis=-1)
+
     out = []
-    for p, sc, means in _map_ahead(lambda ix: _compass(P[ix], score[ix], S[ix], sampler, basis, spec, iterations),
-                                   parts, workers):
+    for p, sc, means in _map_ahead(one, parts, workers):
         out += [Match(float(p[i, 0]), float(p[i, 1]), float(p[i, 2]), float(sc[i]), float(means[i]))
                 for i in range(len(p))]
     return out
 
 
+def _projection_kernels(basis: PCABasis):
+    """(kernels, C 1, C mu): raw windows times the kernels give C w and mean(w), and
+    C (w - mean(w)) - C mu = C w - (C 1) mean(w) - C mu: one product, no centred copy."""
+    size = basis.grid.size
+    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(size, 1.0 / size)]).T)
+    return kernels, basis.components.sum(axis=1), basis.components @ basis.mean
+
+
+def _allowed(hm, P, grid, spec) -> np.ndarray:
+    """Poses (..., 3) whose window is on the map with the yaw within the limit."""
+    return window_inside(hm, P[..., 0], P[..., 1], P[..., 2], grid) & (np.abs(P[..., 2]) <= spec.yaw_limit + 1e-12)
+
+
 def _compass(P, score, S, sampler, basis: PCABasis, spec: CandidateSpec, iterations: int):
-    """`refine`'s search for matches at P (n, 3) with scores and PCA coordinates S:
-    (poses, scores, window means) after `iterations` steps."""
+    """`refine`'s compass search for matches at P (n, 3) with scores and PCA coordinates S:
+    (poses, scores) after `iterations` rounds."""
     grid, hm, n = basis.grid, sampler.hm, len(P)
     P, score = P.copy(), score.copy()
     h = np.tile([spec.xy_step / 2, spec.xy_step / 2, spec.yaw_step / 2], (n, 1))
     moves = np.vstack([np.eye(3), -np.eye(3)])                          # (6, 3)
-    # Raw windows times the basis vectors and the mean kernel, as in fast_candidates:
-    # C (w - mean(w)) - C mu = C w - (C 1) mean(w) - C mu, one product and no centred copy.
-    size = grid.size
-    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(size, 1.0 / size)]).T)
-    c_ones, c_mu = basis.components.sum(axis=1), basis.components @ basis.mean
+    kernels, c_ones, c_mu = _projection_kernels(basis)
     out = np.empty((n * len(moves), kernels.shape[1]))
     for _ in range(iterations):
         T = P[:, None, :] + moves[None, :, :] * h[:, None, :]            # (n, 6, 3)
-        ok = window_inside(hm, T[..., 0], T[..., 1], T[..., 2], grid) & (np.abs(T[..., 2]) <= spec.yaw_limit + 1e-12)
+        ok = _allowed(hm, T, grid, spec)
         w = _frame_windows(sampler, T[..., 0], T[..., 1], T[..., 2], grid)    # (n, 6, size)
-        rows_product(w.reshape(-1, size), kernels, out)
+        rows_product(w.reshape(-1, grid.size), kernels, out)
         proj = (out[:, :-1] - out[:, -1:] * c_ones - c_mu).reshape(n, len(moves), -1)
         d = np.einsum("ijk,ijk->ij", proj - S[:, None, :], proj - S[:, None, :])
         d[~ok] = np.inf
@@ -1310,7 +1422,51 @@ def _compass(P, score, S, sampler, basis: PCABasis, spec: CandidateSpec, iterati
         P[improve] = T[np.arange(n), j][improve]
         score[improve] = dj[improve]
         h[~improve] /= 2
-    return P, score, _frame_windows(sampler, P[:, 0], P[:, 1], P[:, 2], grid).mean(axis=-1)
+    return P, score
+
+
+#: Levenberg-Marquardt's damping: its start and its factors after a step taken or refused.
+LM_DAMPING, LM_DOWN, LM_UP = 1e-3, 3.0, 4.0
+
+
+def _levenberg_marquardt(P, score, S, sampler, basis: PCABasis, spec: CandidateSpec, iterations: int):
+    """`refine`'s polish: the score is |r|^2 with r = C (w - mean(w)) - C mu - s, whose
+    Jacobian in (x, y, yaw) is the projection of the window's derivatives (the bilinear
+    interpolant's slopes); each step solves (J J^T + lambda diag(J J^T)) delta = -J r,
+    clipped to half a lattice step, and is taken where it lowers the score."""
+    grid, hm, n = basis.grid, sampler.hm, len(P)
+    kernels, c_ones, c_mu = _projection_kernels(basis)
+    k = len(c_mu)
+    limit = np.array([spec.xy_step / 2, spec.xy_step / 2, spec.yaw_step / 2])
+
+    def residual(Q):
+        w, dw = _frame_windows_grad(sampler, Q[:, 0], Q[:, 1], Q[:, 2], grid)
+        out = np.empty((len(Q) * 4, kernels.shape[1]))
+        rows_product(np.concatenate([w[:, None, :], dw], axis=1).reshape(-1, grid.size), kernels, out)
+        out = out.reshape(len(Q), 4, -1)
+        r = out[:, 0, :k] - out[:, 0, k:] * c_ones - c_mu - S
+        J = out[:, 1:, :k] - out[:, 1:, k:] * c_ones                     # (n, 3, k)
+        d = np.einsum("ij,ij->i", r, r)
+        d[~_allowed(hm, Q, grid, spec)] = np.inf
+        return d, r, J
+
+    P, score = P.copy(), score.copy()
+    d, r, J = residual(P)
+    score = np.minimum(score, d)            # the compass's own score, recomputed the same way
+    lam = np.full(n, LM_DAMPING)
+    eye = np.eye(3)
+    for _ in range(iterations):
+        A = np.einsum("nik,njk->nij", J, J)
+        g = np.einsum("nik,nk->ni", J, r)
+        damped = A + lam[:, None, None] * np.einsum("nii->ni", A)[:, :, None] * eye + 1e-18 * eye
+        delta = np.clip(-np.linalg.solve(damped, g[..., None])[..., 0], -limit, limit)
+        Q = P + delta
+        d2, r2, J2 = residual(Q)
+        better = d2 < score
+        P[better], score[better], r[better], J[better] = Q[better], d2[better], r2[better], J2[better]
+        lam[better] /= LM_DOWN
+        lam[~better] *= LM_UP
+    return P, score
 
 
 # ---------------------------------------------------------------- transfer
@@ -1410,9 +1566,13 @@ def transfer(library: Library, source: HeightMap | None, terrain: HeightMap, bas
                                        (terrain, basis, spec) if method == "fast" else None)
     t_match = time.perf_counter() - t0
     if refine_matches:
-        flat = [(i, m) for i in range(len(feats)) for m in per_step[i]]
-        refined = iter(refine(flat, feats, terrain, basis, spec))
-        per_step = [[next(refined) for _ in per_step[i]] for i in range(len(feats))]
+        # A lattice score above the lattice bound is not refined: true matches score at most
+        # a third of it on the lattice (docs/transfer.md), so refinement would not bring it
+        # under the threshold; it stays the step's best pose in the report.
+        todo = [(i, k) for i, p in enumerate(per_step) for k, m in enumerate(p) if m.score <= lattice_bound]
+        refined = refine([(i, per_step[i][k]) for i, k in todo], feats, terrain, basis, spec)
+        for (i, k), m in zip(todo, refined):
+            per_step[i][k] = m
     best_pose = {i: min(p, key=lambda m: m.score) for i, p in enumerate(per_step) if p}
     per_step = [sorted((m for m in p if m.score <= threshold), key=lambda m: m.score) for p in per_step]
     out_steps, report_steps = _place_steps(library, feats, per_step, best_pose, name, threshold, count,

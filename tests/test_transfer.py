@@ -66,7 +66,7 @@ def test_candidates_are_on_the_map_and_within_the_yaw_limit():
         assert hm.contains(X, Y).all()
 
 
-@pytest.mark.parametrize("step,orthogonal", [(0.01, True), (0.01, False), (0.007, True)])
+@pytest.mark.parametrize("step,orthogonal", [(0.01, True), (0.01, False), (0.007, True), (0.012, True), (0.012, False)])
 def test_fast_gives_the_reference_projections(basis, step, orthogonal):
     """Same candidates, projections equal to 1e-9 relative, for any basis and step."""
     hm = project_board("rocks2").cropped(0.05, 0.55, 0.05, 0.5)
@@ -84,7 +84,7 @@ def test_fast_gives_the_reference_projections(basis, step, orthogonal):
             scale = np.abs(r.proj).max()
             assert np.abs(r.proj - f.proj).max() <= 1e-9 * scale
             assert np.abs(r.mean - f.mean).max() <= 1e-12
-    assert sum(len(r) for r in ref) > 1000
+    assert sum(len(r) for r in ref) > 500
 
 
 def test_fast_and_reference_give_identical_matches(basis):
