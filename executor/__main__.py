@@ -119,6 +119,7 @@ class Shell:
         self._planner_ident = None
         self.core.gait.yield_point = self._give_way
         self.planned = threading.Event()   # set after each tick: the planning thread looks ahead
+        self._status_due = None            # (output, input) of the tick whose status is due
         self.plan_errors = 0
         self.clock = clock                 # arrival times of messages, on the ticks' clock
         verifier = Verifier(load_key(args.key_file), "ESTOP") if args.key_file else None
@@ -211,15 +212,22 @@ class Shell:
             time.sleep(max(due, 0.0) + TICK_ALLOWANCE)
 
     def _planning(self):
-        """The planning thread: after each tick, the gait's next steps (executor/flow.py). The
-        tick only samples what is planned, so its compute stays well inside the period; a
-        short switch interval gives the GIL back to the tick within 0.5 ms."""
+        """The planning thread: after each tick, EXECUTOR_STATUS when it is due and the gait's
+        next steps (executor/gait.py, executor/flow.py). The tick only samples what is
+        planned, so its compute stays well inside the period; a short switch interval gives
+        the GIL back to the tick within 0.5 ms."""
         self._planner_ident = threading.get_ident()
         while not self.stop.is_set():
             if not self.planned.wait(0.1):
                 continue
             self.planned.clear()
             self._refresh_stats()
+            due, self._status_due = self._status_due, None
+            if due is not None:
+                try:
+                    self.publish_status(*due)
+                except Exception as e:      # a status lost; the next one is 0.1 s away
+                    log.error("EXECUTOR_STATUS not published: %s: %s", type(e).__name__, e)
             try:
                 self.core.plan_ahead()
             except Exception as e:      # the gait holds on four feet without new steps
@@ -245,13 +253,15 @@ class Shell:
                 break
             inp, out = self.step(t)
             self._publish_command(out.command, out, inp)
-            self.planned.set()
             if out.mode != last_mode:
                 log.info("mode %s: %s", MODE_NAMES[out.mode], out.reason)
                 last_mode = out.mode
             self._report(t, out)
             if self.loop.ticks % every == 0:
-                self.publish_status(out, inp)
+                self._status_due = (out, inp)     # published by the planning thread, off the tick
+            # Last: the planning thread, woken, would take the interpreter for up to the
+            # switch interval in the middle of the tick's own work.
+            self.planned.set()
         self._shutdown()
         s = self.loop.stats()
         log.info("stopped after %d ticks: %d late, %d overruns, period error p99 %.2f ms (max %.2f), "

@@ -21,6 +21,7 @@ realise; the executor turns that into joint angles with the closed-form IK.
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -48,11 +49,13 @@ _BELLY = np.array([(x, y) for x in np.linspace(-0.12, 0.12, 7) for y in (-0.04, 
 
 @dataclass(frozen=True)
 class GaitConfig:
-    # The crawl plans its next step between ticks (with a planning thread: the process, the
-    # harness) instead of in the tick that starts it: real-time compute p99 3.5 -> 1.3 ms.
-    # Off by default: the thread's timing then decides which tick's measured feet the step
-    # is planned from, so `trajlib replay` no longer gives the recorded commands.
-    plan_between_ticks: bool = False
+    # With a planning thread (the process; the harness between ticks) the crawl plans each
+    # step from the stance `plan_lead` before the step before it ends, and the tick that
+    # starts it only takes it (or plans it from that same stance when the thread has not
+    # finished: the step does not depend on the thread's timing, and `trajlib replay` gives
+    # the recorded commands). Off: every step is planned in the tick that starts it.
+    plan_between_ticks: bool = True
+    plan_lead: float = 0.02
     shift_time: float = 0.33          # shortest body shift
     shift_speed: float = 0.15         # m/s mean: longer shifts take longer
     shift_zmp: float = 0.01           # m: peak zero-moment-point excursion of a shift (0: off)
@@ -266,7 +269,7 @@ class CrawlGait:
         self.body = None
         self.steps_done = 0
         self._step = None                # the step under way (dict), or None when idle
-        self._ahead = None               # background: the next step, planned between ticks
+        self._request = None             # background: what the next step is planned from
         self._restarts = 0               # start() calls: a step planned before one is void
         self._seq_pos = 0
         self.ik_failures = 0
@@ -284,7 +287,7 @@ class CrawlGait:
         f = stance_frame(self.footholds)
         self.ref = np.array([f.x, f.y, f.yaw])   # where the stance should be
         self._t_idle = t
-        self._ahead = None
+        self._request = None
         self._restarts += 1
 
     def set_velocity(self, vx: float, vy: float, yaw_rate: float):
@@ -333,7 +336,7 @@ class CrawlGait:
     @property
     def ahead(self) -> dict | None:
         """Background: the next step planned between ticks and not yet taken, or None."""
-        return self._ahead
+        return None if self._request is None else self._request["plan"]
 
     @property
     def planned(self) -> int:
@@ -342,8 +345,8 @@ class CrawlGait:
 
     #: True: somebody calls plan_ahead between ticks (the executor's planning thread, the
     #: harness). With GaitConfig.plan_between_ticks the crawl then plans each step there,
-    #: from the stance the last tick saw, and the tick that starts it takes it; else it plans
-    #: each step in the tick that starts it.
+    #: from the stance a tick recorded for it (`_request_next`), and the tick that starts it
+    #: takes it; else it plans each step in the tick that starts it.
     background = False
 
     #: Called at safe points of step planning (between body-place candidates): the process
@@ -351,17 +354,54 @@ class CrawlGait:
     #: returns at once on the tick's own thread). Never called holding a lock the tick takes.
     yield_point = staticmethod(lambda: None)
 
+    #: A command that changed by more than this (vx, vy m/s; yaw rate rad/s) since a step
+    #: was requested makes the tick plan that step again from the stance as it is.
+    COMMAND_TOLERANCE = np.array([0.01, 0.01, 0.05])
+
     def plan_ahead(self, now=None, max_steps: int = 8) -> int:
-        """With `background`: when the crawl is idle and wants to move, plan the next step
-        (the tick that starts it only takes it). Returns how many steps it planned (0 or 1)."""
-        if not self._ahead_planning() or self._step is not None or self._ahead is not None \
-                or self.footholds is None or not self.wants_to_move():
+        """With `background`: plan the step a tick requested, from the state recorded with
+        the request (nothing of the crawl itself is read or changed, so a tick may run
+        meanwhile). Returns how many steps it planned (0 or 1)."""
+        req = self._request
+        if not self._ahead_planning() or req is None or req["plan"] is not None:
             return 0
-        restarts, velocity = self._restarts, self.velocity.copy()
-        plan = self._make_step(0.0)
-        plan.update(restarts=restarts, velocity=velocity)
-        self._ahead = plan
+        req["plan"] = req["state"]._make_step(0.0)
         return 1
+
+    def _request_next(self, t: float, done_state: dict | None = None) -> None:
+        """Background: record what the next step is planned from, copied so that later ticks
+        change nothing of it. done_state (the step under way, about to end) gives the stance
+        as it will be then: its foot at the target, the step counters advanced."""
+        state = copy.copy(self)
+        state.footholds = self.footholds.copy()
+        state.queue = deque(self.queue)
+        state.velocity = self.velocity.copy()
+        state.ref = np.array(self.ref, float)
+        m = getattr(self, "_measured", None)
+        state._measured = None if m is None else m.copy()
+        state.step_observers, state._request = [], None
+        if done_state is not None:
+            state.footholds[done_state["leg"]] = done_state["target"]
+            state.body = done_state["body_to"]
+            state._moving_steps, state._seq_pos = self._moving_steps + 1, self._seq_pos + 1
+        self._request = dict(state=state, plan=None, restarts=self._restarts, t=t,
+                             queued=self.queue[0] if self.queue else None)
+
+    def _take_request(self, t: float) -> None:
+        """Background: start the requested step: the planning thread's, or planned here from
+        the same recorded state when the thread has not finished it (the same step either
+        way); planned anew from the stance as it is when the queue, the command or the
+        stance changed since the request."""
+        req, self._request = self._request, None
+        stale = req is None or req["restarts"] != self._restarts \
+            or np.any(np.abs(req["state"].velocity - self.velocity) > self.COMMAND_TOLERANCE) \
+            or (req["queued"] is not None and not (self.queue and self.queue[0] is req["queued"])) \
+            or (req["queued"] is None and bool(self.queue))
+        if stale:
+            self._plan_step(t)
+            return
+        plan = req["plan"] if req["plan"] is not None else req["state"]._make_step(0.0)
+        self._adopt(plan, t)
 
     def wants_to_move(self) -> bool:
         return bool(self.queue) or bool(np.any(np.abs(self.velocity) > 1e-4))
@@ -599,17 +639,6 @@ class CrawlGait:
         for f in self.step_observers:
             f(self._step, t)
 
-    def _take_ahead(self, t: float) -> None:
-        """Background: start the step planned between ticks, if it was planned from this
-        stance, this command and this queue; else drop it (the next plan_ahead plans again)."""
-        plan, self._ahead = self._ahead, None
-        if plan is None or plan["restarts"] != self._restarts \
-                or not np.array_equal(plan["velocity"], self.velocity) \
-                or (plan["queued"] is not None and not (self.queue and self.queue[0] is plan["queued"])) \
-                or (plan["queued"] is None and self.queue):
-            return
-        self._adopt(plan, t)
-
     # -------------------------------------------------------- output
 
     def _abort_swing(self, st, p, tau: float) -> None:
@@ -646,12 +675,17 @@ class CrawlGait:
     def update(self, t: float) -> GaitOutput:
         cfg = self.cfg
         if self._step is None and self.wants_to_move():
-            if self._ahead_planning():
-                self._take_ahead(t)
-            else:
+            if not self._ahead_planning():
                 self._plan_step(t)
+            elif self._request is None:
+                # From rest: the first step planned from the stance of this tick, taken
+                # plan_lead later (the thread's time to plan it).
+                self._request_next(t)
+            elif t >= self._request["t"] + cfg.plan_lead - 1e-9 or self._request["restarts"] != self._restarts:
+                self._take_request(t)
         elif self._step is None:
             self._moving_steps = 0
+            self._request = None
         st = self._step
         feet = self.footholds.copy()
         stance = np.ones(4, bool)
@@ -671,7 +705,9 @@ class CrawlGait:
         elif "t_abort" in st:
             # Aborted swing: the foot goes straight down, then settles as usual.
             feet[leg], stance[leg] = self._lowering(st, tau)
-            done = tau - st["t_abort"] >= ABORT_DOWN + cfg.settle_time
+            left = ABORT_DOWN + cfg.settle_time - (tau - st["t_abort"])
+            done = left <= 0
+            self._request_before_end(t, st, left)
         elif tau < t_lift + cfg.swing_time:
             p = self._swing_point(st, (tau - t_lift) / cfg.swing_time)
             if self._tipping(st):
@@ -681,7 +717,9 @@ class CrawlGait:
             phase = "swing"
         else:
             feet[leg] = st["target"] - [0.0, 0.0, cfg.touchdown_depth]
-            done = tau >= t_lift + cfg.swing_time + cfg.settle_time
+            left = t_lift + cfg.swing_time + cfg.settle_time - tau
+            done = left <= 0
+            self._request_before_end(t, st, left)
         if done:
             self.footholds[leg] = st["target"]
             self.steps_done += 1
@@ -690,6 +728,12 @@ class CrawlGait:
             self._step = None
             feet = self.footholds.copy()
         return GaitOutput(feet, self.body, stance, self.steps_done, phase, leg if phase == "swing" else -1)
+
+    def _request_before_end(self, t: float, st: dict, left: float) -> None:
+        """Background: the next step requested `plan_lead` (at most the settle) before this
+        one ends, from the stance as it will be then."""
+        if self._ahead_planning() and self._request is None and left <= min(self.cfg.plan_lead, self.cfg.settle_time) + 1e-9:
+            self._request_next(t, st)
 
     # -------------------------------------------------------- joints
 

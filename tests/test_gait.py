@@ -103,39 +103,112 @@ def _crawl_at_rest():
     return g, feet, body
 
 
+def _same_step(a, b):
+    for key in ("leg", "t0", "t_shift", "z_clear"):
+        assert a.step[key] == b.step[key], key
+    for key in ("start", "target"):
+        np.testing.assert_array_equal(a.step[key], b.step[key])
+    np.testing.assert_array_equal(a.step["body_to"].pos, b.step["body_to"].pos)
+    np.testing.assert_array_equal(a.step["body_to"].quat, b.step["body_to"].quat)
+    np.testing.assert_array_equal(a.ref, b.ref)
+
+
 def test_planned_between_ticks_the_crawl_takes_the_step_the_tick_would_have_planned():
-    """Background planning (the executor's planning thread): plan_ahead plans the next step
-    from the same stance, the tick that starts it takes it; the step is the one the tick
-    would have planned itself."""
+    """Background planning (the executor's planning thread): from rest a tick requests the
+    first step, plan_ahead plans it from the stance of that tick, and the tick plan_lead
+    later takes it; it is the step a tick planning for itself makes from that stance."""
     g, _, _ = _crawl_at_rest()
     ref, _, _ = _crawl_at_rest()
     for c in (g, ref):
         c.set_velocity(0.06, 0.0, 0.0)
     g.background = True
-    assert g.update(0.0).phase == "idle"          # nothing planned yet: a tick of waiting
-    assert g.plan_ahead() == 1 and g.plan_ahead() == 0
-    out, want = g.update(0.01), ref.update(0.01)
-    assert out.phase == want.phase == "shift"
-    for key in ("leg", "t0", "t_shift", "z_clear"):
-        assert g.step[key] == ref.step[key], key
-    np.testing.assert_array_equal(g.step["target"], ref.step["target"])
-    np.testing.assert_array_equal(g.step["body_to"].pos, ref.step["body_to"].pos)
-    np.testing.assert_array_equal(g.ref, ref.ref)
+    assert g.update(0.0).phase == "idle"          # the request
+    assert g.plan_ahead() == 1 and g.plan_ahead() == 0 and g.ahead is not None
+    assert g.update(0.01).phase == "idle"         # not due yet
+    out, want = g.update(0.02), ref.update(0.02)
+    assert out.phase == want.phase == "shift" and g.ahead is None
+    _same_step(g, ref)
 
 
-def test_a_step_planned_ahead_is_dropped_when_the_command_or_the_stance_changed():
+def test_the_step_does_not_depend_on_when_the_thread_plans_it():
+    """A walk of several steps is the same, tick for tick, whether the planning thread plans
+    every step, some of them or none (the ticks then plan each from the recorded state):
+    what the thread's timing decides cannot change the commands (replay relies on it)."""
+    walks = []
+    for every in (1, 3, None):
+        g, feet, _ = _crawl_at_rest()
+        g.background = True
+        g.set_velocity(0.08, 0.0, 0.0)
+        rng = np.random.default_rng(0)
+        out_feet, planned = [], 0
+        for k in range(900):
+            # Measured feet wander a little, as they do: each request records them as they are.
+            g.observe_feet(g.footholds + rng.normal(0.0, 0.002, (4, 3)))
+            out = g.update(0.01 * k)
+            out_feet.append(np.r_[out.feet.ravel(), out.body.pos])
+            if every is not None and k % every == 0:
+                planned += g.plan_ahead()
+        assert g.steps_done >= 7
+        assert (planned > 0) == (every is not None)
+        walks.append(np.array(out_feet))
+    np.testing.assert_array_equal(walks[0], walks[1])
+    np.testing.assert_array_equal(walks[0], walks[2])
+
+
+def test_a_requested_step_is_planned_from_the_feet_measured_at_the_request():
+    g, feet, _ = _crawl_at_rest()
+    ref, _, _ = _crawl_at_rest()
+    g.background = True
+    for c in (g, ref):
+        c.set_velocity(0.06, 0.0, 0.0)
+        c.observe_feet(feet + [0.01, 0.0, 0.0])
+    g.update(0.0)
+    g.observe_feet(feet)                          # the next ticks measure other feet
+    g.update(0.01)
+    g.update(0.02)
+    ref.update(0.02)
+    _same_step(g, ref)
+
+
+def test_a_requested_step_is_planned_again_when_the_command_or_the_stance_changed():
     g, feet, body = _crawl_at_rest()
     g.background = True
     g.set_velocity(0.06, 0.0, 0.0)
+    g.update(0.0)
     assert g.plan_ahead() == 1
     g.set_velocity(0.0, 0.06, 0.0)                # the operator turned the stick meanwhile
-    assert g.update(0.01).phase == "idle" and g.ahead is None
+    ref, _, _ = _crawl_at_rest()
+    ref.set_velocity(0.0, 0.06, 0.0)
+    assert g.update(0.02).phase == "shift" and ref.update(0.02).phase == "shift"
+    _same_step(g, ref)                            # planned in the tick, with the new command
+
+    g, feet, body = _crawl_at_rest()
+    g.background = True
+    g.set_velocity(0.06, 0.0, 0.0)
+    g.update(0.0)
+    g.set_velocity(0.0605, 0.0, 0.0)              # within the tolerance: the request stands
     assert g.plan_ahead() == 1
-    g.start(feet, body, 0.02)                     # the stance was taken again (a stand)
-    assert g.update(0.03).phase == "idle"
+    plan = g.ahead
+    g.update(0.02)
+    np.testing.assert_array_equal(g.step["target"], plan["step"]["target"])
+
+    g, feet, body = _crawl_at_rest()
+    g.background = True
+    g.set_velocity(0.06, 0.0, 0.0)
+    g.update(0.0)
+    g.start(feet, body, 0.01)                     # the stance was taken again (a stand)
+    assert g.ahead is None and g.plan_ahead() == 0
+    g.update(0.01)                                # a new request, from the new stance
+    assert g.update(0.03).phase == "shift"
+
+    g, feet, body = _crawl_at_rest()
+    g.background = True
+    g.set_velocity(0.06, 0.0, 0.0)
     g.add_footholds([(1, feet[1] + [0.03, 0.0, 0.0])])
+    g.update(0.0)
     assert g.plan_ahead() == 1 and g.ahead["queued"] is not None
     g.queue.clear()                               # a new plan replaced the queue meanwhile
-    g.set_velocity(0.0, 0.0, 0.0)
     g.queue.append((1, feet[1] + [0.02, 0.0, 0.0]))
-    assert g.update(0.04).phase == "idle" and len(g.queue) == 1
+    g.update(0.02)
+    np.testing.assert_allclose(g.step["target"], feet[1] + [0.02, 0.0, 0.0])
+    assert not g.queue

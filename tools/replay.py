@@ -193,6 +193,8 @@ def replay(path, config=None, terrain=None, tolerance: float = DEFAULT_TOLERANCE
     config = config or ExecutorConfig()
     warm_up(config, terrain)                  # as the process does before its first tick
     core = ExecutorCore(config, terrain=terrain)
+    # As the process: steps planned between ticks (the crawl's do not depend on when).
+    core.plan_in_background()
     inputs = Inputs()
     feeder = _Feeder(inputs, events)
     ticks = sorted((m for _, m in events["EXECUTOR_TICK"]), key=lambda m: m.seq)
@@ -218,6 +220,7 @@ def replay(path, config=None, terrain=None, tolerance: float = DEFAULT_TOLERANCE
             if report.gap_at is None:
                 report.gap_at = prev
         out = core.tick(inputs.tick_input(float(tick.t)))
+        core.plan_ahead()
         report.ticks += 1
         rec = commands.get(int(tick.seq))
         if rec is None:
