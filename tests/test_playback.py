@@ -444,20 +444,28 @@ def test_played_back_from_the_walks_start_it_reaches_the_walks_end(walk):
 
 
 def test_started_off_the_start_the_integral_controller_brings_it_to_the_end(walk):
+    """Started 3 cm and 0.1 rad off (turned either way): with the integral controller the
+    body ends within 1 cm and 0.05 rad of where the walk ended and reaches the goal; without
+    it the offset stays (how much of it depends on the walk and on chance in the contacts:
+    between 1.6 and 8.5 cm over six recorded walks, so the runs without are compared as a
+    mean)."""
     lib, run, end_yaw = walk
-    start = (WALK_START[0] + 0.03, WALK_START[1], WALK_START[2] + 0.1)     # 3 cm and 0.1 rad off
-    errors = {}
-    for integral in (True, False):
-        res = _playback(lib, start=start, integral=integral)
-        assert not res.fell
-        errors[integral] = (float(np.linalg.norm(res.end[:2] - run.end[:2])),
-                            abs(res.end_yaw - end_yaw), res)
-    (e_on, y_on, on), (e_off, y_off, off) = errors[True], errors[False]
-    print(f"\nbody error at the end, started 3 cm and 0.1 rad off: with the integral controller "
-          f"{e_on * 100:.1f} cm, {y_on:.3f} rad; without {e_off * 100:.1f} cm, {y_off:.3f} rad")
-    assert on.goal_reached, on.reason
-    assert e_on < 0.03 and e_on < 0.5 * e_off
-    assert y_on < y_off
+    errors = {True: [], False: []}
+    for turn in (0.1, -0.1):
+        start = (WALK_START[0] + 0.03, WALK_START[1], WALK_START[2] + turn)
+        for integral in (True, False):
+            res = _playback(lib, start=start, integral=integral)
+            assert not res.fell
+            e, y = float(np.linalg.norm(res.end[:2] - run.end[:2])), abs(res.end_yaw - end_yaw)
+            errors[integral].append((e, y))
+            if integral:
+                assert res.goal_reached, res.reason
+    print("\nbody error at the end, started 3 cm and +-0.1 rad off: with the integral controller "
+          + ", ".join(f"{e * 100:.1f} cm {y:.3f} rad" for e, y in errors[True]) + "; without "
+          + ", ".join(f"{e * 100:.1f} cm {y:.3f} rad" for e, y in errors[False]))
+    on, off = np.array(errors[True]), np.array(errors[False])
+    assert np.all(on[:, 0] < 0.01) and np.all(on[:, 1] < 0.05), on
+    assert off[:, 0].mean() > 3 * on[:, 0].max(), (on, off)
 
 
 def test_the_library_transferred_onto_the_moved_course_walks_it_to_the_moved_end():
