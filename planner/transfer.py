@@ -372,6 +372,21 @@ class Sampler:
         up *= fy
         np.add(up, lo, out=out)
 
+    def _cell_corners(self, fx, fy, work):
+        """For `at_inside` and `at_inside_grad`: the cells' flat indices k (fx and fy become the
+        fractions within the cell), the lower corners z[k] and z[k + 1] in two of the work
+        buffers and a third buffer free; without clamps, as both want."""
+        ix, k, lo, hi, up = (work or _work(fx.size)).views(fx.shape)
+        np.copyto(ix, fx, casting="unsafe")          # = astype(np.intp): truncation
+        np.copyto(k, fy, casting="unsafe")
+        fx -= ix
+        fy -= k
+        k *= self.nx
+        k += ix
+        np.take(self.zf, k, mode="clip", out=lo)
+        np.take(self.zf1, k, mode="clip", out=hi)
+        return k, lo, hi, up
+
     def at_inside(self, fx: np.ndarray, fy: np.ndarray, out: np.ndarray, work: _Work | None = None) -> None:
         """`at` without the clamps, for the rotated grids: a third fewer passes.
 
@@ -381,16 +396,7 @@ class Sampler:
         get meaningless values, harmless since no valid window uses them (see
         `_rotated_grid`); take(mode="clip") keeps every index in bounds.
         """
-        nx, zf = self.nx, self.zf
-        ix, k, lo, hi, up = (work or _work(fx.size)).views(fx.shape)
-        np.copyto(ix, fx, casting="unsafe")          # = astype(np.intp): truncation
-        np.copyto(k, fy, casting="unsafe")
-        fx -= ix
-        fy -= k
-        k *= nx
-        k += ix
-        np.take(zf, k, mode="clip", out=lo)
-        np.take(self.zf1, k, mode="clip", out=hi)
+        k, lo, hi, up = self._cell_corners(fx, fy, work)
         hi -= lo
         hi *= fx
         lo += hi
@@ -407,16 +413,7 @@ class Sampler:
                        work: _Work | None = None) -> None:
         """`at_inside` and the interpolant's derivatives along x and y (per metre) at the same
         points: into out, gx and gy (fx and fy are overwritten)."""
-        nx, zf = self.nx, self.zf
-        ix, k, lo, hi, up = (work or _work(fx.size)).views(fx.shape)
-        np.copyto(ix, fx, casting="unsafe")
-        np.copyto(k, fy, casting="unsafe")
-        fx -= ix
-        fy -= k
-        k *= nx
-        k += ix
-        np.take(zf, k, mode="clip", out=lo)
-        np.take(self.zf1, k, mode="clip", out=hi)
+        k, lo, hi, up = self._cell_corners(fx, fy, work)
         hi -= lo                                     # z10 - z00
         np.take(self.zfn1, k, mode="clip", out=up)
         np.take(self.zfn, k, mode="clip", out=gy)
