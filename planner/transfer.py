@@ -609,17 +609,25 @@ def _frame_windows(sampler, x, y, yaw, grid: FeatureGrid):
     shape = x.shape
     x, y, yaw = x.ravel(), y.ravel(), yaw.ravel()
     c, s = np.cos(yaw), np.sin(yaw)
-    u, v = grid.u[None, None, :], grid.v[None, :, None]
     out = np.empty((x.size, grid.ny, grid.nx))
     for sl, work in _frame_chunks(x.size, grid):
-        cc, ss = c[sl, None, None], s[sl, None, None]
-        m = len(cc) * grid.size
-        fx = np.add(((x[sl] - sampler.x0) * sampler.idx)[:, None, None] + (cc * sampler.idx) * u,
-                    (ss * -sampler.idx) * v, out=work.fx[:m].reshape(-1, grid.ny, grid.nx))
-        fy = np.add(((y[sl] - sampler.y0) * sampler.idy)[:, None, None] + (ss * sampler.idy) * u,
-                    (cc * sampler.idy) * v, out=work.fy[:m].reshape(fx.shape))
+        fx, fy = _frame_indices(sampler, x[sl], y[sl], c[sl], s[sl], grid, work)
         sampler.at_inside(fx, fy, out[sl], work)
     return out.reshape(*shape, grid.size)
+
+
+def _frame_indices(sampler, x, y, c, s, grid: FeatureGrid, work: _Work):
+    """The fractional map indices (fx, fy), each (frames, ny, nx) in the work buffers, of the
+    window samples of frames at (x, y) turned by (cos, sin) = (c, s): affine in the grid
+    offsets, one pass each."""
+    cc, ss = c[:, None, None], s[:, None, None]
+    u, v = grid.u[None, None, :], grid.v[None, :, None]
+    m = len(cc) * grid.size
+    fx = np.add(((x - sampler.x0) * sampler.idx)[:, None, None] + (cc * sampler.idx) * u,
+                (ss * -sampler.idx) * v, out=work.fx[:m].reshape(-1, grid.ny, grid.nx))
+    fy = np.add(((y - sampler.y0) * sampler.idy)[:, None, None] + (ss * sampler.idy) * u,
+                (cc * sampler.idy) * v, out=work.fy[:m].reshape(fx.shape))
+    return fx, fy
 
 
 #: Forward-difference steps (m, m, rad) of `_frame_windows_grad` on a map whose axes are not
@@ -642,12 +650,8 @@ def _frame_windows_grad(sampler, x, y, yaw, grid: FeatureGrid):
     w = np.empty((x.size, grid.ny, grid.nx))
     dw = np.empty((x.size, 3, grid.ny, grid.nx))
     for sl, work in _frame_chunks(x.size, grid):
+        fx, fy = _frame_indices(sampler, x[sl], y[sl], c[sl], s[sl], grid, work)
         cc, ss = c[sl, None, None], s[sl, None, None]
-        m = len(cc) * grid.size
-        fx = np.add(((x[sl] - sampler.x0) * sampler.idx)[:, None, None] + (cc * sampler.idx) * u,
-                    (ss * -sampler.idx) * v, out=work.fx[:m].reshape(-1, grid.ny, grid.nx))
-        fy = np.add(((y[sl] - sampler.y0) * sampler.idy)[:, None, None] + (ss * sampler.idy) * u,
-                    (cc * sampler.idy) * v, out=work.fy[:m].reshape(fx.shape))
         gx, gy = dw[sl, 0], dw[sl, 1]
         sampler.at_inside_grad(fx, fy, w[sl], gx, gy, work)
         # A sample at (u, v) in the frame moves by (-s u - c v, c u - s v) per radian of yaw.
