@@ -262,6 +262,9 @@ class Shell:
             # Last: the planning thread, woken, would take the interpreter for up to the
             # switch interval in the middle of the tick's own work.
             self.planned.set()
+        # The planning thread publishes too (EXECUTOR_STATUS): it ends before the bus closes.
+        self.stop.set()
+        planner.join(timeout=0.2)
         self._shutdown()
         s = self.loop.stats()
         log.info("stopped after %d ticks: %d late, %d overruns, period error p99 %.2f ms (max %.2f), "
