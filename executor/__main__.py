@@ -226,7 +226,7 @@ class Shell:
             if due is not None:
                 try:
                     self.publish_status(*due)
-                except Exception as e:      # a status lost; the next one is 0.1 s away
+                except Exception as e:      # one status lost; the next is due 50 ms later
                     log.error("EXECUTOR_STATUS not published: %s: %s", type(e).__name__, e)
             try:
                 self.core.plan_ahead()
