@@ -236,12 +236,7 @@ def fast_candidates(hm: HeightMap, basis: PCABasis, spec: CandidateSpec = Candid
     """
     grid = basis.grid
     check_map(hm, grid)
-    n = grid.size
-    # Kernels: the basis vectors and the mean; the projection of a raw window w is
-    # C w - (C 1) mean(w) - C mu, exact whatever the basis.
-    kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)   # (n, k + 1)
-    c_ones = basis.components.sum(axis=1)
-    c_mu = basis.components @ basis.mean
+    kernels, c_ones, c_mu = _projection_kernels(basis)          # exact whatever the basis
     sub = _commensurate(spec.xy_step, grid)
     if sub is None:
         log.warning("xy_step %g is not commensurate with the feature spacing %g: the fast matcher "
@@ -842,12 +837,7 @@ class TerrainScreen:
             raise PlannerError(f"xy_step {spec.xy_step} is not commensurate with the feature spacing "
                                f"{basis.grid.spacing}: no terrain screen")
         self.hm, self.spec, self.sub, self.grid = hm, spec, sub, basis.grid
-        n = self.grid.size
-        # Kernels: the basis vectors and the mean; the projection of a raw window w is
-        # C w - (C 1) mean(w) - C mu, exact whatever the basis.
-        self.kernels = np.ascontiguousarray(np.vstack([basis.components, np.full(n, 1.0 / n)]).T)
-        self.c_ones = basis.components.sum(axis=1)
-        self.c_mu = basis.components @ basis.mean
+        self.kernels, self.c_ones, self.c_mu = _projection_kernels(basis)
         self.z0 = 0.5 * (float(np.min(hm.z)) + float(np.max(hm.z)))
         self.zr = 0.5 * (float(np.max(hm.z)) - float(np.min(hm.z)))
         # The float32 products leave out the mean kernel when C 1 is zero but for rounding
