@@ -732,7 +732,8 @@ class CrawlGait:
     def _request_before_end(self, t: float, st: dict, left: float) -> None:
         """Background: the next step requested `plan_lead` (at most the settle) before this
         one ends, from the stance as it will be then."""
-        if self._ahead_planning() and self._request is None and left <= min(self.cfg.plan_lead, self.cfg.settle_time) + 1e-9:
+        lead = min(self.cfg.plan_lead, self.cfg.settle_time)
+        if self._ahead_planning() and self._request is None and left <= lead + 1e-9:
             self._request_next(t, st)
 
     # -------------------------------------------------------- joints

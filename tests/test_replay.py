@@ -45,8 +45,9 @@ def recorded(tmp_path_factory):
             wake.publish("TEST_LOGGER_WAKE", b"")
             time.sleep(0.05)
         if second.poll() is None:
-            # Seen late in full fresh-clone runs (not alone, cause not found): the spare
-            # recording is then left out, and the launcher's own is replayed.
+            # Seen late in full fresh-clone runs while lcm-logger ran under pip's wrapper
+            # script (it now runs the binary itself, tools/record.py): should it happen
+            # again, the spare recording is left out and the launcher's own is replayed.
             second.kill()
             second.wait(timeout=5)
             logs.remove("second.lcmlog")
