@@ -219,7 +219,10 @@ def board_settings(compare: list[str], latency=None) -> list[tuple[str, tuple]]:
     settings = [(name, ({}, latency))]
     given = [",".join(t.strip() for t in c.split(",") if t.strip()) for c in compare]
     if CRAWL_PRESET not in given:
-        if "crawl" in GAIT_PRESETS:
+        from executor.gait import GaitConfig
+        if "crawl" in GAIT_PRESETS and all(getattr(GaitConfig(), k) == v for k, v in GAIT_PRESETS["crawl"].items()):
+            print("note: preset=crawl is the defaults (GaitConfig's style is the crawl): its column is left out")
+        elif "crawl" in GAIT_PRESETS:
             settings.append((CRAWL_PRESET, parse_setting(CRAWL_PRESET, latency)))
         else:
             print(f"note: executor.gait.GAIT_PRESETS has no 'crawl' (known: {', '.join(sorted(GAIT_PRESETS))}); "

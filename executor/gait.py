@@ -32,7 +32,7 @@ from common.errors import KinematicsError
 from common.kinematics import knee_fk, leg_fk, leg_ik
 from common.model import load_model, standing_pose
 
-from common.footholds import FootholdWeights, select_foothold, terrain_height
+from common.footholds import SHIN_RADIUS, FootholdWeights, foothold_terms, select_foothold, terrain_height
 from .spline import min_jerk
 from .statics import gravity_torques
 
@@ -42,6 +42,14 @@ ABORT_DOWN = 0.1                     # s an aborted swing takes to put its foot 
 _TRI_WEIGHTS = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 3) for b in np.linspace(0, 1, 3)
                          if a + b <= 1 + 1e-9] + [(0.5, 0.25, 0.25), (0.25, 0.5, 0.25), (0.25, 0.25, 0.5)])
 
+
+# Points of the lower leg's axis checked against the terrain (fractions of the way from the
+# foot to the knee), and the points of a swing (its phase) where the leg is on its way across.
+_LEG_S = np.array([0.06, 0.2, 0.35, 0.5, 0.65, 0.8, 0.94])
+_ACROSS_S = np.linspace(0.3, 0.75, 6)
+# A shin this close to the ground beside the foot only grazes it (the capsule's bottom is
+# 4 mm above flat ground there with the leg as it stands, and lower as it reaches out).
+SHIN_GRAZE = 0.002
 
 # The body's underside, body frame (x, y): where the ground must stay below it.
 _BELLY = np.array([(x, y) for x in np.linspace(-0.12, 0.12, 7) for y in (-0.04, 0.0, 0.04)])
@@ -69,6 +77,11 @@ class GaitConfig:
     max_turn: float = 0.25            # largest yaw change per cycle, rad
     max_body_yaw: float = 0.15        # body heading at most this far from the feet's, rad
     clearance: float = 0.035          # swing foot above the highest terrain on its path, m
+    # The lower leg checked against the terrain where the leg will really be, at the body
+    # placed for the step: at touchdown (the foothold chosen again if the shin would rest on
+    # the ground) and on the way across (the swing's top raised, by at most leg_lift_max).
+    leg_check: bool = True
+    leg_lift_max: float = 0.03
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
@@ -416,9 +429,11 @@ class CrawlGait:
         leg = seq[self._seq_pos % 4]
         return leg
 
-    def _stride_target(self, leg: int, footholds, ref, moving_steps: int, step_time: float, max_stride=None):
+    def _stride_target(self, leg: int, footholds, ref, moving_steps: int, step_time: float, max_stride=None,
+                       knee_rel=None):
         """The foothold of `leg` under teleoperation, and the reference stance advanced by one
-        step of `step_time` (pure: the crawl and the flowing crawl both plan with it)."""
+        step of `step_time` (pure: the crawl and the flowing crawl both plan with it).
+        knee_rel: the knee relative to the foot for the lower-leg check (default: as standing)."""
         cfg = self.cfg
         ref = np.array(ref, float)
         cycle_time = 4.0 * step_time
@@ -455,7 +470,7 @@ class CrawlGait:
         nom = self.nominal[leg, :2] - self.nominal[:, :2].mean(axis=0)
         cy, sy = np.cos(yaw), np.sin(yaw)
         nominal_xy = ahead + np.array([cy * nom[0] - sy * nom[1], sy * nom[0] + cy * nom[1]])
-        knee_rel = self.knee_rel(leg, footholds)
+        knee_rel = self.knee_rel(leg, footholds) if knee_rel is None else knee_rel
         return select_foothold(self.terrain, nominal_xy, knee_rel, self.model.foot_radius, cfg.foothold), ref
 
     def knee_rel(self, leg: int, footholds=None) -> np.ndarray:
@@ -550,13 +565,22 @@ class CrawlGait:
             self.yield_point()
             body = Pose(np.array([p[0] - com[0], p[1] - com[1], z]), quat)
             q = self._ik_or_none(body, footholds)
-            if q is None or self._ik_or_none(body, touchdown) is None:
+            q_down = None if q is None else self._ik_or_none(body, touchdown)
+            if q_down is None:
                 continue
             tau = gravity_torques(q, body, stance, self.model, com_xy=p)
             load = np.max(np.abs(tau) / self.model.effort)
             # Long shifts drag the stance feet and launch the body: they cost too.
             cost = load + cfg.place_weight * np.hypot(*(p - xy)) / 0.05 + \
                 max(0.0, np.hypot(*(p - body_now.pos[:2])) - cfg.max_shift) / 0.01
+            shin = 0.0
+            if cfg.leg_check and cost < best_cost:
+                # A lower leg resting on the ground (a rear leg left far behind on a tread
+                # going down, its shin flat along it): 1 cm costs as much as the knees' peak.
+                q_legs = np.where(np.repeat(stance, 3), q, q_down)
+                feet_legs = np.where(stance[:, None], footholds, touchdown)
+                shin = self._shins_into_ground(body, feet_legs, q_legs)
+                cost += shin / 0.01
             # The swing foot at its highest, over the start and over the foothold: out of
             # reach there (the hip roll at its limit, mostly) it cannot follow its path.
             apex_ok = swing_leg < 0 or all(self.reachable(swing_leg, body, a) for a in swing_apex)
@@ -564,7 +588,7 @@ class CrawlGait:
                 cost += 10.0
             if cost < best_cost:
                 best, best_cost = body, cost
-            if best is body and load < 0.6 and apex_ok:
+            if best is body and load < 0.6 and apex_ok and shin == 0.0:
                 break          # the nominal place (tried first) asks little enough: keep it
         return best
 
@@ -593,6 +617,59 @@ class CrawlGait:
         top = terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
         return float(max(top + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance)
 
+    def _knee_rel_at(self, leg: int, body: Pose, foot_world):
+        """The knee minus the foot, world axes, with the body at `body` and the foot at
+        foot_world; None out of reach."""
+        foot_world = np.asarray(foot_world, float)
+        try:
+            q = leg_ik(leg, body.apply_inverse(foot_world[None])[0], self.model)
+        except KinematicsError:
+            return None
+        return body.apply(knee_fk(leg, q, self.model)[None])[0] - foot_world
+
+    def _foothold_shin(self, target, knee_rel) -> float:
+        t = foothold_terms(self.terrain, np.asarray(target, float)[None, :2], target[:2], knee_rel,
+                           self.model.foot_radius)
+        return float(t["shin"][0])
+
+    def _shin_penetration(self, leg: int, body: Pose, feet) -> float:
+        """How far the terrain rises into the lower leg (its capsule on the foot-knee line)
+        over the foot positions `feet` (N, 3) of `leg`, the body at `body`; 0 when clear."""
+        pts = []
+        for f in feet:
+            kr = self._knee_rel_at(leg, body, f)
+            if kr is not None:
+                pts.append(f + _LEG_S[:, None] * kr)
+        if not pts:
+            return 0.0
+        pts = np.concatenate(pts)
+        under = terrain_height(self.terrain, pts[:, 0], pts[:, 1])
+        return float(max(0.0, np.max(under - (pts[:, 2] - SHIN_RADIUS)) - SHIN_GRAZE))
+
+    def _shins_into_ground(self, body: Pose, feet_world, q) -> float:
+        """How far the terrain rises into any lower leg with the joints at q (12) and the feet
+        at feet_world (4, 3), the body at `body`; 0 when every shin is clear."""
+        knees = body.apply(np.array([knee_fk(i, q[3 * i:3 * i + 3], self.model) for i in range(4)]))
+        feet_world = np.asarray(feet_world, float)
+        pts = (feet_world[:, None, :] + _LEG_S[None, :, None] * (knees - feet_world)[:, None, :]).reshape(-1, 3)
+        under = terrain_height(self.terrain, pts[:, 0], pts[:, 1])
+        return float(max(0.0, np.max(under - (pts[:, 2] - SHIN_RADIUS)) - SHIN_GRAZE))
+
+    def _leg_clearance(self, leg: int, start, target, z_clear: float, body: Pose) -> float:
+        """The swing's top raised until the whole lower leg, not only the foot, passes over
+        the terrain on the way across (a reaching leg's knee hangs lower than its foot), as
+        far as the leg reaches."""
+        st = dict(start=start, target=target, z_clear=z_clear)
+        across = [self._swing_point(st, s) for s in _ACROSS_S]
+        pen = self._shin_penetration(leg, body, across)
+        if pen <= 0.0:
+            return z_clear
+        for lift in (pen + 0.005, 0.5 * (pen + 0.005)):
+            z = z_clear + min(lift, self.cfg.leg_lift_max)
+            if all(self.reachable(leg, body, a) for a in ((start[0], start[1], z), (target[0], target[1], z))):
+                return z
+        return z_clear
+
     def _plan_step(self, t: float):
         self._adopt(self._make_step(t), t)
 
@@ -613,12 +690,29 @@ class CrawlGait:
             leg = self._next_leg()
             target, ref = self._stride_target(leg, footholds, self.ref, self._moving_steps, self.cfg.step_time)
         stance = [i for i in range(4) if i != leg]
-        after = footholds.copy()
-        after[leg] = target
         start = footholds[leg].copy()
-        z_clear = self._clearance_height(start, target)
-        apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
-        body_to = self._body_target(stance, after, apex, footholds=footholds, ref_yaw=ref[2])
+
+        def place(target):
+            after = footholds.copy()
+            after[leg] = target
+            z_clear = self._clearance_height(start, target)
+            apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
+            return z_clear, self._body_target(stance, after, apex, footholds=footholds, ref_yaw=ref[2])
+        z_clear, body_to = place(target)
+        if queued is None and self.cfg.leg_check:
+            # The foothold was scored with the lower leg as it stands; reaching out from the
+            # body placed for this step the shin lies much flatter (a front knee 9 cm behind
+            # and 5 cm above the foot, not 3 and 10) and can rest on a rock the standing check
+            # passed: score it again with the knee where it will be, and choose again.
+            kr = self._knee_rel_at(leg, body_to, target)
+            if kr is not None and self._foothold_shin(target, kr) > 0.0:
+                again, _ = self._stride_target(leg, footholds, self.ref, self._moving_steps, self.cfg.step_time,
+                                               knee_rel=kr)
+                if np.hypot(*(again[:2] - target[:2])) > 1e-6:
+                    target = again
+                    z_clear, body_to = place(target)
+        if self.cfg.leg_check:
+            z_clear = self._leg_clearance(leg, start, target, z_clear, body_to)
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
         # And the body's acceleration moves the zero-moment point away from the centre of
         # mass by a h / g: a minimum-jerk shift of d in T peaks at 5.77 d / T^2, so T is long

@@ -44,11 +44,11 @@ def test_preset_in_compare(monkeypatch):
 
 def test_board_settings():
     names = [n for n, _ in bw.board_settings([])]
-    assert names == ["defaults", "preset=crawl"]
+    assert names == ["defaults"]            # preset=crawl is the defaults: no column of its own
     names = [n for n, _ in bw.board_settings(["max_stride=0.1", " preset=crawl "])]
     assert names == ["defaults", "max_stride=0.1", " preset=crawl "]
     names = [n for n, (_, lat) in bw.board_settings(["preset=crawl,max_stride=0.1"], STACK_LATENCY)]
-    assert names == ["defaults with the stack's latency", "preset=crawl", "preset=crawl,max_stride=0.1"]
+    assert names == ["defaults with the stack's latency", "preset=crawl,max_stride=0.1"]
     assert all(lat == STACK_LATENCY for _, (_, lat) in bw.board_settings([], STACK_LATENCY))
 
 
@@ -86,26 +86,27 @@ def test_no_real_folder_is_a_note(monkeypatch, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_boards_tables(tmp_path, capsys):
-    """Two fresh boards, a few seconds each: the defaults, preset=crawl and a body so low that
-    the run counts as a fall."""
+    """Two fresh boards, a few seconds each: the defaults (preset=crawl is the same: no column)
+    and a body so low that the run counts as a fall."""
     path = tmp_path / "walk.json"
     argv = ["--boards", "2", "--seed", "4242", "--no-real", "--duration", "6",
             "--compare", "body_height=0.05", "--json", str(path)]
     assert bw.main(argv) == 0
     text = capsys.readouterr().out
     assert "seed 4242" in text and "command: trajlib bench walk " + " ".join(argv) in text
-    assert re.search(r"\[1\] defaults: GaitConfig defaults\n\s+\[2\] preset=crawl: .*\n"
-                     r"\s+\[3\] body_height=0.05: \{'body_height': 0.05\}\n", text)
+    assert "preset=crawl is the defaults" in text
+    assert re.search(r"\[1\] defaults: GaitConfig defaults\n"
+                     r"\s+\[2\] body_height=0.05: \{'body_height': 0.05\}\n", text)
     data = json.loads(path.read_text())
     courses = bw.fresh_boards(2, 4242)
     assert [c["name"] for c in data["courses"]] == [c["name"] for c in courses]
     for i, c in enumerate(courses):
         row = next(line for line in text.splitlines() if line.startswith(c["name"] + " "))
         cells = row[len(c["name"]):].split()
-        assert cells[0] == c["group"] and len(cells) == 1 + 3 * 3
+        assert cells[0] == c["group"] and len(cells) == 1 + 3 * 2
         letters = cells[1::3]
-        assert letters == [data["results"][k][i]["outcome"] for k in range(3)]
-        assert letters[2] == bw.FELL
+        assert letters == [data["results"][k][i]["outcome"] for k in range(2)]
+        assert letters[1] == bw.FELL
     for per in data["results"]:
         for r in per:
             assert (r["outcome"] == bw.FELL) == r["fell"]

@@ -212,3 +212,75 @@ def test_a_requested_step_is_planned_again_when_the_command_or_the_stance_change
     g.update(0.02)
     np.testing.assert_allclose(g.step["target"], feet[1] + [0.02, 0.0, 0.0])
     assert not g.queue
+
+
+def _before_front_left_step(seconds=6.0):
+    """A crawl on flat ground after `seconds` of walking, about to plan a front-left step."""
+    m = load_model()
+    g = CrawlGait(terrain=flat_board(), model=m)
+    body = Pose.from_xyz_yaw(0.1, 0.305, 0.145, 0.0)
+    feet = feet_world(standing_pose(), body, m)
+    feet[:, 2] = m.foot_radius
+    g.start(feet, body, 0.0)
+    g.set_velocity(0.06, 0.0, 0.0)
+    t = 0.0
+    while t < seconds or not (g.idle and g._next_leg() == 0):
+        g.update(t)
+        t += 0.01
+    return g, t
+
+
+def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
+    # Reaching out from the body placed for its step, a front leg's shin lies flat, its knee
+    # far behind the foot: a rock 5 cm behind the foothold, which the lower leg as it stands
+    # clears, is under it. The crawl scores the foothold again with the knee where it will
+    # be and moves it; without that check the shin rests on the rock.
+    import dataclasses
+    from common.terrain import HeightMap
+    g, t = _before_front_left_step()
+    plan = g._make_step(t)["step"]
+    target, body = plan["target"], plan["body_to"]
+    kr = g._knee_rel_at(0, body, target)
+    assert kr[0] < -0.06 and kr[2] < 0.07          # the knee behind the foot and low
+    flat = g.terrain
+    z = flat.z.copy()
+    X, Y = np.meshgrid(flat.x, flat.y)
+    rock = (np.abs(X - (target[0] - 0.05)) < 0.012) & (np.abs(Y - target[1]) < 0.02)
+    z[rock] = 0.05
+    g.terrain = HeightMap(flat.x, flat.y, z, "rock behind")
+    standing = g.knee_rel(0)
+    assert g._foothold_shin(target, standing) == 0.0          # the standing check passes it
+    cfg = g.cfg
+    g.cfg = dataclasses.replace(cfg, leg_check=False)
+    unchecked = g._make_step(t)["step"]
+    g.cfg = cfg
+    checked = g._make_step(t)["step"]
+
+    def shin(step):
+        return g._shin_penetration(0, step["body_to"], [step["target"]])
+    assert shin(unchecked) > 0.005
+    assert shin(checked) < 0.5 * shin(unchecked)
+
+
+def test_the_swing_rises_until_the_lower_leg_clears_the_terrain_on_the_way_across():
+    g, t = _before_front_left_step()
+    plan = g._make_step(t)["step"]
+    start, target, body, z_clear = plan["start"], plan["target"], plan["body_to"], plan["z_clear"]
+    # A ridge across the path a little short of the foothold, under the knee (hanging behind
+    # and below the foot as it reaches out) but not under the foot's path at its height.
+    from common.terrain import HeightMap
+    st = dict(start=start, target=target, z_clear=z_clear)
+    across = [g._swing_point(st, s) for s in np.linspace(0.3, 0.75, 6)]
+    flat = g.terrain
+    X, Y = np.meshgrid(flat.x, flat.y)
+    # Put the ridge just below where the knee passes at 60 % of the swing.
+    kr = g._knee_rel_at(0, body, across[3])
+    knee = across[3] + kr
+    z = np.where((np.abs(X - knee[0]) < 0.01) & (np.abs(Y - knee[1]) < 0.03), knee[2] - 0.01, 0.0)
+    g.terrain = HeightMap(flat.x, flat.y, z, "ridge")
+    assert g._shin_penetration(0, body, across) > 0.0
+    raised = g._leg_clearance(0, start, target, z_clear, body)
+    assert raised > z_clear
+    st["z_clear"] = raised
+    after = [g._swing_point(st, s) for s in np.linspace(0.3, 0.75, 6)]
+    assert g._shin_penetration(0, body, after) < g._shin_penetration(0, body, across)

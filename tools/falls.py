@@ -14,7 +14,8 @@ torque, and the robot geoms other than the feet that touched the terrain; then a
 verdict (the most likely cause).
 
 SPEC is a terrain spec (common.terrain.load_terrain) whose items may also be fresh boards:
-`rocks:SEED[:N_ROCKS]`, `logs:SEED[:N_LOGS]`, `steps:SEED` (common/terrain/boards.py).
+`rocks:SEED[:N_ROCKS]`, `logs:SEED[:N_LOGS]`, `steps:SEED[:N_STEPS]` (common/terrain/boards.py;
+a steps board followed by itself turned round, as `trajlib bench walk` lays it).
 A diagnostic tool: it reads the simulator's world, which the stack never does.
 
 The step-by-step crawl (CrawlGait) is followed plan by plan (its `_adopt` is wrapped). A
@@ -50,7 +51,7 @@ SHORT = {n: "".join(w[0] for w in n.split("_")).upper() for n in LEGS}   # front
 
 def resolve_terrain(spec, terrain_dir=None):
     """A HeightMap for a spec whose items may be `rocks:SEED[:N]`, `logs:SEED[:N]`,
-    `steps:SEED` (fresh boards) besides what common.terrain.load_terrain reads."""
+    `steps:SEED[:N]` (fresh boards; steps up, then the same down) besides what common.terrain.load_terrain reads."""
     from common.terrain import HeightMap, load_terrain
     from common.terrain.boards import logs_board, rocks_board, steps_board
     from common.terrain.compose import compose
@@ -59,7 +60,7 @@ def resolve_terrain(spec, terrain_dir=None):
     items = [s.strip() for s in str(spec).split(",")]
     gens = {"rocks": lambda s, n: rocks_board(s, n_rocks=n or 45),
             "logs": lambda s, n: logs_board(s, n_logs=n or 5),
-            "steps": lambda s, n: steps_board(s)}
+            "steps": lambda s, n: steps_board(s, n_steps=n)}
     if not any(i.split(":")[0] in gens for i in items):
         return load_terrain(spec, terrain_dir)
     boards = []
@@ -69,6 +70,9 @@ def resolve_terrain(spec, terrain_dir=None):
             seed = int(args[0]) if args else 0
             n = int(args[1]) if len(args) > 1 else None
             boards.append(gens[kind](seed, n))
+            if kind == "steps":
+                # As benchmarks/bench_walk.py lays it: the same steps down again after it.
+                boards.append(boards[-1].rotated90(2))
         else:
             boards.append(load_terrain(item, terrain_dir))
     hm = compose(boards)
