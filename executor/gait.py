@@ -82,6 +82,8 @@ class GaitConfig:
     # the ground) and on the way across (the swing's top raised, by at most leg_lift_max).
     leg_check: bool = True
     leg_lift_max: float = 0.03
+    leg_refoot: float = 0.004         # m of the reaching shin in the ground that moves the foothold:
+                                      # less only grazes it, not worth a steeper foothold
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
@@ -705,7 +707,7 @@ class CrawlGait:
             # and 5 cm above the foot, not 3 and 10) and can rest on a rock the standing check
             # passed: score it again with the knee where it will be, and choose again.
             kr = self._knee_rel_at(leg, body_to, target)
-            if kr is not None and self._foothold_shin(target, kr) > 0.0:
+            if kr is not None and self._foothold_shin(target, kr) > self.cfg.leg_refoot:
                 again, _ = self._stride_target(leg, footholds, self.ref, self._moving_steps, self.cfg.step_time,
                                                knee_rel=kr)
                 if np.hypot(*(again[:2] - target[:2])) > 1e-6:

@@ -284,3 +284,34 @@ def test_the_swing_rises_until_the_lower_leg_clears_the_terrain_on_the_way_acros
     st["z_clear"] = raised
     after = [g._swing_point(st, s) for s in np.linspace(0.3, 0.75, 6)]
     assert g._shin_penetration(0, body, after) < g._shin_penetration(0, body, across)
+
+
+def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
+    # A ridge under the back-right shin with the body where the crawl would put it on flat
+    # ground: with the lower-leg check the body goes elsewhere and the shin clears it
+    # further; without it the body stays and the shin rests on the ridge.
+    import dataclasses
+    from common.kinematics import knee_fk
+    from common.terrain import HeightMap
+    g, t = _before_front_left_step()
+    body = g._make_step(t)["step"]["body_to"]
+    foot = g.footholds[3]
+    q = leg_ik(3, body.apply_inverse(foot[None])[0], g.model)
+    knee = body.apply(knee_fk(3, q, g.model)[None])[0]
+    mid = foot + 0.5 * (knee - foot)
+    flat = g.terrain
+    X, Y = np.meshgrid(flat.x, flat.y)
+    z = np.where((np.abs(X - mid[0]) < 0.008) & (np.abs(Y - mid[1]) < 0.02), mid[2] - 0.012 + 0.006, 0.0)
+    g.terrain = HeightMap(flat.x, flat.y, z, "ridge under the shin")
+    cfg = g.cfg
+    g.cfg = dataclasses.replace(cfg, leg_check=False)
+    unchecked = g._make_step(t)["step"]
+    g.cfg = cfg
+    checked = g._make_step(t)["step"]
+
+    def shins(step):
+        b = step["body_to"]
+        qs = np.concatenate([leg_ik(i, b.apply_inverse(g.footholds[i][None])[0], g.model) for i in range(4)])
+        return g._shins_into_ground(b, g.footholds, qs)
+    assert shins(unchecked) > 0.003
+    assert shins(checked) < shins(unchecked) - 0.002
