@@ -545,7 +545,7 @@ class FlowGait(CrawlGait):
         if "t_abort" in st:
             return self._lowering(st, tau)
         s = min(tau / st["t_sw"], 1.0)
-        p = self._swing_point(st, s)
+        p = self.swing_point(st, s)
         if s < 1.0 and self._tipping(st):
             # Down straight below, the step finished from four feet, what follows planned again.
             self._abort_swing(st, p, tau)

@@ -78,8 +78,9 @@ class GaitConfig:
     max_body_yaw: float = 0.15        # body heading at most this far from the feet's, rad
     clearance: float = 0.035          # swing foot above the highest terrain on its path, m
     # The lower leg checked against the terrain where the leg will really be, at the body
-    # placed for the step: at touchdown (the foothold chosen again if the shin would rest on
-    # the ground) and on the way across (the swing's top raised, by at most leg_lift_max).
+    # placed for the step: at touchdown (the foothold chosen again if the shin would go more
+    # than leg_refoot into the ground), in the body placement (every shin) and on the way
+    # across (the swing's top raised, by at most leg_lift_max).
     leg_check: bool = True
     leg_lift_max: float = 0.03
     leg_refoot: float = 0.004         # m of the reaching shin in the ground that moves the foothold:
@@ -426,7 +427,7 @@ class CrawlGait:
 
     # -------------------------------------------------------- planning
 
-    def _next_leg(self) -> int:
+    def next_leg(self) -> int:
         seq = CRAWL_SEQUENCE if self.velocity[0] >= 0 else CRAWL_SEQUENCE[::-1]
         leg = seq[self._seq_pos % 4]
         return leg
@@ -581,7 +582,7 @@ class CrawlGait:
                 # going down, its shin flat along it): 1 cm costs as much as the knees' peak.
                 q_legs = np.where(np.repeat(stance, 3), q, q_down)
                 feet_legs = np.where(stance[:, None], footholds, touchdown)
-                shin = self._shins_into_ground(body, feet_legs, q_legs)
+                shin = self.shins_into_ground(body, feet_legs, q_legs)
                 cost += shin / 0.01
             # The swing foot at its highest, over the start and over the foothold: out of
             # reach there (the hip roll at its limit, mostly) it cannot follow its path.
@@ -619,7 +620,7 @@ class CrawlGait:
         top = terrain_height(self.terrain, path[:, 0] + k * n[0], path[:, 1] + k * n[1]).max()
         return float(max(top + self.model.foot_radius, start[2], target[2]) + self.cfg.clearance)
 
-    def _knee_rel_at(self, leg: int, body: Pose, foot_world):
+    def knee_rel_at(self, leg: int, body: Pose, foot_world):
         """The knee minus the foot, world axes, with the body at `body` and the foot at
         foot_world; None out of reach."""
         foot_world = np.asarray(foot_world, float)
@@ -629,41 +630,42 @@ class CrawlGait:
             return None
         return body.apply(knee_fk(leg, q, self.model)[None])[0] - foot_world
 
-    def _foothold_shin(self, target, knee_rel) -> float:
+    def foothold_shin(self, target, knee_rel) -> float:
         t = foothold_terms(self.terrain, np.asarray(target, float)[None, :2], target[:2], knee_rel,
                            self.model.foot_radius)
         return float(t["shin"][0])
 
-    def _shin_penetration(self, leg: int, body: Pose, feet) -> float:
+    def shin_penetration(self, leg: int, body: Pose, feet) -> float:
         """How far the terrain rises into the lower leg (its capsule on the foot-knee line)
         over the foot positions `feet` (N, 3) of `leg`, the body at `body`; 0 when clear."""
         pts = []
         for f in feet:
-            kr = self._knee_rel_at(leg, body, f)
+            kr = self.knee_rel_at(leg, body, f)
             if kr is not None:
                 pts.append(f + _LEG_S[:, None] * kr)
-        if not pts:
-            return 0.0
-        pts = np.concatenate(pts)
-        under = terrain_height(self.terrain, pts[:, 0], pts[:, 1])
-        return float(max(0.0, np.max(under - (pts[:, 2] - SHIN_RADIUS)) - SHIN_GRAZE))
+        return self._ground_in_shin(np.concatenate(pts)) if pts else 0.0
 
-    def _shins_into_ground(self, body: Pose, feet_world, q) -> float:
+    def shins_into_ground(self, body: Pose, feet_world, q) -> float:
         """How far the terrain rises into any lower leg with the joints at q (12) and the feet
         at feet_world (4, 3), the body at `body`; 0 when every shin is clear."""
         knees = body.apply(np.array([knee_fk(i, q[3 * i:3 * i + 3], self.model) for i in range(4)]))
         feet_world = np.asarray(feet_world, float)
         pts = (feet_world[:, None, :] + _LEG_S[None, :, None] * (knees - feet_world)[:, None, :]).reshape(-1, 3)
-        under = terrain_height(self.terrain, pts[:, 0], pts[:, 1])
-        return float(max(0.0, np.max(under - (pts[:, 2] - SHIN_RADIUS)) - SHIN_GRAZE))
+        return self._ground_in_shin(pts)
 
-    def _leg_clearance(self, leg: int, start, target, z_clear: float, body: Pose) -> float:
+    def _ground_in_shin(self, axis_points) -> float:
+        """How far the terrain rises above the capsule's underside at points (N, 3) of a
+        lower leg's axis, less the graze; 0 when clear (one height query)."""
+        under = terrain_height(self.terrain, axis_points[:, 0], axis_points[:, 1])
+        return float(max(0.0, np.max(under - (axis_points[:, 2] - SHIN_RADIUS)) - SHIN_GRAZE))
+
+    def leg_clearance(self, leg: int, start, target, z_clear: float, body: Pose) -> float:
         """The swing's top raised until the whole lower leg, not only the foot, passes over
         the terrain on the way across (a reaching leg's knee hangs lower than its foot), as
         far as the leg reaches."""
         st = dict(start=start, target=target, z_clear=z_clear)
-        across = [self._swing_point(st, s) for s in _ACROSS_S]
-        pen = self._shin_penetration(leg, body, across)
+        across = [self.swing_point(st, s) for s in _ACROSS_S]
+        pen = self.shin_penetration(leg, body, across)
         if pen <= 0.0:
             return z_clear
         for lift in (pen + 0.005, 0.5 * (pen + 0.005)):
@@ -674,6 +676,11 @@ class CrawlGait:
 
     def _plan_step(self, t: float):
         self._adopt(self._make_step(t), t)
+
+    def next_step(self, t: float = 0.0) -> dict:
+        """The step the crawl would take next from its stance as it is (leg, start, target,
+        z_clear, body_to, ...), planned and not taken: nothing of the crawl changes."""
+        return self._make_step(t)["step"]
 
     def _make_step(self, t: float) -> dict:
         """The next step from the stance as it is, the feet taken where they were measured
@@ -689,7 +696,7 @@ class CrawlGait:
             leg, target = queued
             ref = self.ref
         else:
-            leg = self._next_leg()
+            leg = self.next_leg()
             target, ref = self._stride_target(leg, footholds, self.ref, self._moving_steps, self.cfg.step_time)
         stance = [i for i in range(4) if i != leg]
         start = footholds[leg].copy()
@@ -706,15 +713,15 @@ class CrawlGait:
             # body placed for this step the shin lies much flatter (a front knee 9 cm behind
             # and 5 cm above the foot, not 3 and 10) and can rest on a rock the standing check
             # passed: score it again with the knee where it will be, and choose again.
-            kr = self._knee_rel_at(leg, body_to, target)
-            if kr is not None and self._foothold_shin(target, kr) > self.cfg.leg_refoot:
+            kr = self.knee_rel_at(leg, body_to, target)
+            if kr is not None and self.foothold_shin(target, kr) > self.cfg.leg_refoot:
                 again, _ = self._stride_target(leg, footholds, self.ref, self._moving_steps, self.cfg.step_time,
                                                knee_rel=kr)
                 if np.hypot(*(again[:2] - target[:2])) > 1e-6:
                     target = again
                     z_clear, body_to = place(target)
         if self.cfg.leg_check:
-            z_clear = self._leg_clearance(leg, start, target, z_clear, body_to)
+            z_clear = self.leg_clearance(leg, start, target, z_clear, body_to)
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
         # And the body's acceleration moves the zero-moment point away from the centre of
         # mass by a h / g: a minimum-jerk shift of d in T peaks at 5.77 d / T^2, so T is long
@@ -751,7 +758,7 @@ class CrawlGait:
         down = st["target"] - [0.0, 0.0, self.cfg.touchdown_depth]
         return st["abort_from"] + a * (down - st["abort_from"]), a >= 1.0
 
-    def _swing_point(self, st, s: float) -> np.ndarray:
+    def swing_point(self, st, s: float) -> np.ndarray:
         # Up, across at clearance height, down: lift in the first 30 %, travel between 25 %
         # and 75 %, lower in the last 25 %. Moving across while still low stubs the toe on
         # the rock in front of it.
@@ -805,7 +812,7 @@ class CrawlGait:
             done = left <= 0
             self._request_before_end(t, st, left)
         elif tau < t_lift + cfg.swing_time:
-            p = self._swing_point(st, (tau - t_lift) / cfg.swing_time)
+            p = self.swing_point(st, (tau - t_lift) / cfg.swing_time)
             if self._tipping(st):
                 self._abort_swing(st, p, tau)       # carry on from four feet; the next step re-plans
             feet[leg] = p

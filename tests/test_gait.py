@@ -224,7 +224,7 @@ def _before_front_left_step(seconds=6.0):
     g.start(feet, body, 0.0)
     g.set_velocity(0.06, 0.0, 0.0)
     t = 0.0
-    while t < seconds or not (g.idle and g._next_leg() == 0):
+    while t < seconds or not (g.idle and g.next_leg() == 0):
         g.update(t)
         t += 0.01
     return g, t
@@ -238,9 +238,9 @@ def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
     import dataclasses
     from common.terrain import HeightMap
     g, t = _before_front_left_step()
-    plan = g._make_step(t)["step"]
+    plan = g.next_step(t)
     target, body = plan["target"], plan["body_to"]
-    kr = g._knee_rel_at(0, body, target)
+    kr = g.knee_rel_at(0, body, target)
     assert kr[0] < -0.06 and kr[2] < 0.07          # the knee behind the foot and low
     flat = g.terrain
     z = flat.z.copy()
@@ -249,41 +249,41 @@ def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
     z[rock] = 0.05
     g.terrain = HeightMap(flat.x, flat.y, z, "rock behind")
     standing = g.knee_rel(0)
-    assert g._foothold_shin(target, standing) == 0.0          # the standing check passes it
+    assert g.foothold_shin(target, standing) == 0.0          # the standing check passes it
     cfg = g.cfg
     g.cfg = dataclasses.replace(cfg, leg_check=False)
-    unchecked = g._make_step(t)["step"]
+    unchecked = g.next_step(t)
     g.cfg = cfg
-    checked = g._make_step(t)["step"]
+    checked = g.next_step(t)
 
     def shin(step):
-        return g._shin_penetration(0, step["body_to"], [step["target"]])
+        return g.shin_penetration(0, step["body_to"], [step["target"]])
     assert shin(unchecked) > 0.005
     assert shin(checked) < 0.5 * shin(unchecked)
 
 
 def test_the_swing_rises_until_the_lower_leg_clears_the_terrain_on_the_way_across():
     g, t = _before_front_left_step()
-    plan = g._make_step(t)["step"]
+    plan = g.next_step(t)
     start, target, body, z_clear = plan["start"], plan["target"], plan["body_to"], plan["z_clear"]
     # A ridge across the path a little short of the foothold, under the knee (hanging behind
     # and below the foot as it reaches out) but not under the foot's path at its height.
     from common.terrain import HeightMap
     st = dict(start=start, target=target, z_clear=z_clear)
-    across = [g._swing_point(st, s) for s in np.linspace(0.3, 0.75, 6)]
+    across = [g.swing_point(st, s) for s in np.linspace(0.3, 0.75, 6)]
     flat = g.terrain
     X, Y = np.meshgrid(flat.x, flat.y)
     # Put the ridge just below where the knee passes at 60 % of the swing.
-    kr = g._knee_rel_at(0, body, across[3])
+    kr = g.knee_rel_at(0, body, across[3])
     knee = across[3] + kr
     z = np.where((np.abs(X - knee[0]) < 0.01) & (np.abs(Y - knee[1]) < 0.03), knee[2] - 0.01, 0.0)
     g.terrain = HeightMap(flat.x, flat.y, z, "ridge")
-    assert g._shin_penetration(0, body, across) > 0.0
-    raised = g._leg_clearance(0, start, target, z_clear, body)
+    assert g.shin_penetration(0, body, across) > 0.0
+    raised = g.leg_clearance(0, start, target, z_clear, body)
     assert raised > z_clear
     st["z_clear"] = raised
-    after = [g._swing_point(st, s) for s in np.linspace(0.3, 0.75, 6)]
-    assert g._shin_penetration(0, body, after) < g._shin_penetration(0, body, across)
+    after = [g.swing_point(st, s) for s in np.linspace(0.3, 0.75, 6)]
+    assert g.shin_penetration(0, body, after) < g.shin_penetration(0, body, across)
 
 
 def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
@@ -294,7 +294,7 @@ def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
     from common.kinematics import knee_fk
     from common.terrain import HeightMap
     g, t = _before_front_left_step()
-    body = g._make_step(t)["step"]["body_to"]
+    body = g.next_step(t)["body_to"]
     foot = g.footholds[3]
     q = leg_ik(3, body.apply_inverse(foot[None])[0], g.model)
     knee = body.apply(knee_fk(3, q, g.model)[None])[0]
@@ -305,13 +305,13 @@ def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
     g.terrain = HeightMap(flat.x, flat.y, z, "ridge under the shin")
     cfg = g.cfg
     g.cfg = dataclasses.replace(cfg, leg_check=False)
-    unchecked = g._make_step(t)["step"]
+    unchecked = g.next_step(t)
     g.cfg = cfg
-    checked = g._make_step(t)["step"]
+    checked = g.next_step(t)
 
     def shins(step):
         b = step["body_to"]
         qs = np.concatenate([leg_ik(i, b.apply_inverse(g.footholds[i][None])[0], g.model) for i in range(4)])
-        return g._shins_into_ground(b, g.footholds, qs)
+        return g.shins_into_ground(b, g.footholds, qs)
     assert shins(unchecked) > 0.003
     assert shins(checked) < shins(unchecked) - 0.002
