@@ -9,9 +9,10 @@ ground and rough courses; distance, speed, falls, and the core's compute time pe
 seeds drawn from S (common/terrain/boards.py: rocks, logs, steps), spread evenly over the
 difficulties of FRESH_LEVELS and the kinds of each, plus every shared real board but D
 (SHARED; skipped without the folder or with --no-real), each laid as a course flat, BOARD,
-flat (a steps board as flat, steps up, the same steps down, flat). Each course is walked with the defaults, the gait as it was before the continuous body
-motion (`preset=crawl`, executor.gait.GAIT_PRESETS, read at run time) and any --compare
-settings. Outcome of a run: C crossed (the body past the end of the middle board, no fall),
+flat (a steps board as flat, steps up, the same steps down, flat). Each course is walked
+with the defaults, the crawl (`preset=crawl`, executor.gait.GAIT_PRESETS, read at run time;
+left out while it is the defaults) and any --compare settings (`--compare leg_check=0`: the
+crawl before its lower-leg check). Outcome of a run: C crossed (the body past the end of the middle board, no fall),
 F fell, S stuck (neither). Tables: one row per course, then crossed/fell/stuck, crossed %
 and mean speed per difficulty and in total; --json PATH writes them. A new S gives boards no
 setting has been tuned on; the seed and the command to repeat the run are printed.
