@@ -230,12 +230,21 @@ def _before_front_left_step(seconds=6.0):
     return g, t
 
 
+def _steps_without_and_with_the_leg_check(g, t):
+    """The next step of crawl g planned with GaitConfig.leg_check off, then on."""
+    import dataclasses
+    cfg = g.cfg
+    g.cfg = dataclasses.replace(cfg, leg_check=False)
+    unchecked = g.next_step(t)
+    g.cfg = cfg
+    return unchecked, g.next_step(t)
+
+
 def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
     # Reaching out from the body placed for its step, a front leg's shin lies flat, its knee
     # far behind the foot: a rock 5 cm behind the foothold, which the lower leg as it stands
     # clears, is under it. The crawl scores the foothold again with the knee where it will
     # be and moves it; without that check the shin rests on the rock.
-    import dataclasses
     from common.terrain import HeightMap
     g, t = _before_front_left_step()
     plan = g.next_step(t)
@@ -250,11 +259,7 @@ def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
     g.terrain = HeightMap(flat.x, flat.y, z, "rock behind")
     standing = g.knee_rel(0)
     assert g.foothold_shin(target, standing) == 0.0          # the standing check passes it
-    cfg = g.cfg
-    g.cfg = dataclasses.replace(cfg, leg_check=False)
-    unchecked = g.next_step(t)
-    g.cfg = cfg
-    checked = g.next_step(t)
+    unchecked, checked = _steps_without_and_with_the_leg_check(g, t)
 
     def shin(step):
         return g.shin_penetration(0, step["body_to"], [step["target"]])
@@ -290,7 +295,6 @@ def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
     # A ridge under the back-right shin with the body where the crawl would put it on flat
     # ground: with the lower-leg check the body goes elsewhere and the shin clears it
     # further; without it the body stays and the shin rests on the ridge.
-    import dataclasses
     from common.kinematics import knee_fk
     from common.terrain import HeightMap
     g, t = _before_front_left_step()
@@ -303,11 +307,7 @@ def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
     X, Y = np.meshgrid(flat.x, flat.y)
     z = np.where((np.abs(X - mid[0]) < 0.008) & (np.abs(Y - mid[1]) < 0.02), mid[2] - 0.012 + 0.006, 0.0)
     g.terrain = HeightMap(flat.x, flat.y, z, "ridge under the shin")
-    cfg = g.cfg
-    g.cfg = dataclasses.replace(cfg, leg_check=False)
-    unchecked = g.next_step(t)
-    g.cfg = cfg
-    checked = g.next_step(t)
+    unchecked, checked = _steps_without_and_with_the_leg_check(g, t)
 
     def shins(step):
         b = step["body_to"]
