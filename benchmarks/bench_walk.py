@@ -213,14 +213,13 @@ def _board_run(job):
 
 
 def board_settings(compare: list[str], latency=None) -> list[tuple[str, tuple]]:
-    """The settings of --boards: the defaults, preset=crawl (unless --compare lists it or
-    GAIT_PRESETS has no crawl) and the --compare ones."""
-    from executor.gait import GAIT_PRESETS
+    """The settings of --boards: the defaults, preset=crawl (unless --compare lists it,
+    GAIT_PRESETS has no crawl or the crawl is the defaults) and the --compare ones."""
+    from executor.gait import GAIT_PRESETS, GaitConfig
     name = "defaults" + (" with the stack's latency" if latency else "")
     settings = [(name, ({}, latency))]
     given = [",".join(t.strip() for t in c.split(",") if t.strip()) for c in compare]
     if CRAWL_PRESET not in given:
-        from executor.gait import GaitConfig
         if "crawl" in GAIT_PRESETS and all(getattr(GaitConfig(), k) == v for k, v in GAIT_PRESETS["crawl"].items()):
             print("note: preset=crawl is the defaults (GaitConfig's style is the crawl): its column is left out")
         elif "crawl" in GAIT_PRESETS:

@@ -12,15 +12,20 @@ from executor.gait import CrawlGait, stability_margin
 from executor.statics import gravity_torques, leg_jacobian
 
 
-def _walk(seconds=20.0, vx=0.06):
+def _crawl_on_flat(vx=0.06):
+    """A crawl standing on a flat board, commanded to walk at vx from t = 0; and its model."""
     m = load_model()
-    terrain = flat_board()
-    g = CrawlGait(terrain=terrain, model=m)
+    g = CrawlGait(terrain=flat_board(), model=m)
     body = Pose.from_xyz_yaw(0.1, 0.305, 0.145, 0.0)
     feet = feet_world(standing_pose(), body, m)
     feet[:, 2] = m.foot_radius
     g.start(feet, body, 0.0)
     g.set_velocity(vx, 0.0, 0.0)
+    return g, m
+
+
+def _walk(seconds=20.0, vx=0.06):
+    g, m = _crawl_on_flat(vx)
     outs, t = [], 0.0
     while t < seconds:
         outs.append(g.update(t))
@@ -216,13 +221,7 @@ def test_a_requested_step_is_planned_again_when_the_command_or_the_stance_change
 
 def _before_front_left_step(seconds=6.0):
     """A crawl on flat ground after `seconds` of walking, about to plan a front-left step."""
-    m = load_model()
-    g = CrawlGait(terrain=flat_board(), model=m)
-    body = Pose.from_xyz_yaw(0.1, 0.305, 0.145, 0.0)
-    feet = feet_world(standing_pose(), body, m)
-    feet[:, 2] = m.foot_radius
-    g.start(feet, body, 0.0)
-    g.set_velocity(0.06, 0.0, 0.0)
+    g, _ = _crawl_on_flat()
     t = 0.0
     while t < seconds or not (g.idle and g.next_leg() == 0):
         g.update(t)
