@@ -86,9 +86,11 @@ class GaitConfig:
     leg_refoot: float = 0.004         # m of the reaching shin in the ground that moves the foothold:
                                       # less only grazes it, not worth a steeper foothold
     margin: float = 0.03              # centre of mass inside the support triangle by this, m
+    margin_tall: bool = True          # ... times the body's height over the lowest stance foot
+                                      # against body_height (1 to 1.5)
     touchdown_depth: float = 0.004    # foot aimed this far below the foothold: a firm contact
     max_pitch: float = 0.15
-    max_pitch_reach: float = 0.15     # ... and up to this where the feet are out of reach otherwise
+    max_pitch_reach: float = 0.45     # ... and up to this where the feet are out of reach otherwise
     ref_slack: float = 0.065          # reference stance at most this far ahead of the real one, m
     place_weight: float = 0.3        # body placement: cost of 5 cm from the nominal place, against
                                       # the knee load (fraction of the peak torque)
@@ -148,7 +150,7 @@ class GaitConfig:
 #: the ground and pitches with a board's edge where the feet are out of reach otherwise.
 GAIT_PRESETS: dict[str, dict] = {
     "crawl": {"style": "crawl"},
-    "flow": {"style": "flow", "belly_clearance": 0.075, "max_pitch_reach": 0.35},
+    "flow": {"style": "flow", "belly_clearance": 0.075, "max_pitch_reach": 0.35, "margin_tall": False},
 }
 
 
@@ -500,8 +502,18 @@ class CrawlGait:
         yaw = frame.yaw
         ref_yaw = self.ref[2] if ref_yaw is None else ref_yaw
         yaw += float(np.clip(wrap_angle(ref_yaw - yaw), -cfg.max_body_yaw, cfg.max_body_yaw))
-        tri = ccw(footholds[list(stance_legs), :2])
-        region = inset_polygon(tri, cfg.margin)
+        tri3 = ccw(footholds[list(stance_legs)])
+        tri = tri3[:, :2]
+        z_front, z_rear = feet_after[:2, 2].mean(), feet_after[2:, 2].mean()
+        z = feet_after[:, 2].mean() + self.body_height
+        margin = cfg.margin
+        if cfg.margin_tall:
+            # Over its lowest stance foot (going down steps, a front foot a tread or two below
+            # the rear one) the body stands taller than its nominal height, and the zero-moment
+            # point leaves the centre of mass by a h / g: the margin grows in proportion.
+            h = z - float(np.min(tri3[:, 2]))
+            margin = cfg.margin * float(np.clip(h / self.body_height, 1.0, 1.5))
+        region = inset_polygon(tri, margin)
         c, s = np.cos(yaw), np.sin(yaw)
         com = np.array([c * cfg.com_offset[0] - s * cfg.com_offset[1], s * cfg.com_offset[0] + c * cfg.com_offset[1]])
         # Aim between the stance before and after the step: aiming at the stance after it
@@ -512,10 +524,8 @@ class CrawlGait:
             xy = region[0]
         else:
             xy = project_to_polygon(want, region)
-        z_front, z_rear = feet_after[:2, 2].mean(), feet_after[2:, 2].mean()
         length = np.hypot(*(feet_after[:2, :2].mean(axis=0) - feet_after[2:, :2].mean(axis=0)))
         pitch = float(np.clip(-np.arctan2(z_front - z_rear, max(length, 1e-3)), -cfg.max_pitch, cfg.max_pitch))
-        z = feet_after[:, 2].mean() + self.body_height
         if cfg.belly_clearance > 0:
             # Over a rock or a ridge between the feet the body rises (the legs' reach allowing,
             # which the candidates below check): it must not drag its belly over the ground.

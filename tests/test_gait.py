@@ -219,11 +219,12 @@ def test_a_requested_step_is_planned_again_when_the_command_or_the_stance_change
     assert not g.queue
 
 
-def _before_front_left_step(seconds=6.0):
-    """A crawl on flat ground after `seconds` of walking, about to plan a front-left step."""
+def _before_step(leg=0, seconds=6.0):
+    """A crawl on flat ground after `seconds` of walking, about to plan a step of `leg`
+    (0: front left, 3: back right)."""
     g, _ = _crawl_on_flat()
     t = 0.0
-    while t < seconds or not (g.idle and g.next_leg() == 0):
+    while t < seconds or not (g.idle and g.next_leg() == leg):
         g.update(t)
         t += 0.01
     return g, t
@@ -245,7 +246,7 @@ def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
     # clears, is under it. The crawl scores the foothold again with the knee where it will
     # be and moves it; without that check the shin rests on the rock.
     from common.terrain import HeightMap
-    g, t = _before_front_left_step()
+    g, t = _before_step()
     plan = g.next_step(t)
     target, body = plan["target"], plan["body_to"]
     kr = g.knee_rel_at(0, body, target)
@@ -267,7 +268,7 @@ def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
 
 
 def test_the_swing_rises_until_the_lower_leg_clears_the_terrain_on_the_way_across():
-    g, t = _before_front_left_step()
+    g, t = _before_step()
     plan = g.next_step(t)
     start, target, body, z_clear = plan["start"], plan["target"], plan["body_to"], plan["z_clear"]
     # A ridge across the path a little short of the foothold, under the knee (hanging behind
@@ -296,7 +297,7 @@ def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
     # further; without it the body stays and the shin rests on the ridge.
     from common.kinematics import knee_fk
     from common.terrain import HeightMap
-    g, t = _before_front_left_step()
+    g, t = _before_step()
     body = g.next_step(t)["body_to"]
     foot = g.footholds[3]
     q = leg_ik(3, body.apply_inverse(foot[None])[0], g.model)
@@ -314,3 +315,56 @@ def test_the_body_is_placed_so_that_no_stance_shin_rests_on_the_ground():
         return g.shins_into_ground(b, g.footholds, qs)
     assert shins(unchecked) > 0.003
     assert shins(checked) < shins(unchecked) - 0.002
+
+
+def _margin_of(tri3, body_pos):
+    """The distance of body_pos inside the stance triangle tri3 (x y z each corner; negative
+    outside) and the body's height over the lowest corner."""
+    return stability_margin(body_pos[:2], tri3[:, :2]), body_pos[2] - tri3[:, 2].min()
+
+
+def _down_a_flight_of_steps(**cfg):
+    """Every step (its stance triangle, ccw with heights, and its body target) of a crawl
+    walking (kinematically) down four 5 cm steps with 10 cm treads."""
+    import dataclasses
+    from common.terrain import HeightMap
+    from executor.gait import ccw
+    g, _ = _crawl_on_flat()
+    g.cfg = dataclasses.replace(g.cfg, **cfg)
+    flat = g.terrain
+    X, _ = np.meshgrid(flat.x, flat.y)
+    z = 0.2 - 0.05 * np.clip(np.floor((X - 0.2) / 0.1) + 1, 0, 4)
+    g.terrain = HeightMap(flat.x, flat.y, z, "steps down")
+    g.footholds[:, 2] += 0.2
+    g.body = Pose(g.body.pos + [0, 0, 0.2], g.body.quat)
+    out, seen, t = [], None, 0.0
+    while t < 40.0:
+        g.update(t)
+        st = g.step
+        if st is not None and st is not seen:
+            seen = st
+            out.append((ccw(g.footholds[st["stance"]]), st["body_to"].pos))
+        t += 0.01
+    assert g.footholds[:, 0].min() > 0.2 + 4 * 0.1          # all the way down
+    return g.cfg, out
+
+
+def test_the_margin_grows_where_the_body_stands_tall_over_the_feet_a_step_down():
+    # Going down steps a stance foot is a step below the others: the body stands taller over
+    # it than its nominal height, and the zero-moment point leaves the centre of mass by
+    # a h / g. The crawl keeps the centre of mass further inside the triangle there, in
+    # proportion (margin_tall); without that, 3 cm.
+    cfg, steps = _down_a_flight_of_steps()
+    grown = 0
+    for tri3, body in steps:
+        d, h = _margin_of(tri3, body)
+        want = cfg.margin * np.clip(h / cfg.body_height, 1.0, 1.5)
+        assert d >= want - 1e-3, (d, want)
+        grown += want > cfg.margin + 0.003
+    assert grown >= 5
+    _, before = _down_a_flight_of_steps(margin_tall=False)
+    closer = 0
+    for tri3, body in before:
+        d, h = _margin_of(tri3, body)
+        closer += d < cfg.margin * np.clip(h / cfg.body_height, 1.0, 1.5) - 0.002
+    assert closer >= 2        # without it the body comes nearer than that to the edge
