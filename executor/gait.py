@@ -147,7 +147,7 @@ class GaitConfig:
 #: Named gait settings (GaitConfig overrides), chosen by `trajlib executor --gait NAME` and
 #: compared side by side by `trajlib bench walk --compare preset=NAME`: "crawl", the default,
 #: stops the body for each leg; "flow" moves it through the swings, keeps its belly clear of
-#: the ground and pitches with a board's edge where the feet are out of reach otherwise.
+#: the ground, and keeps the fixed margin (its ZMP preview has margins of its own).
 GAIT_PRESETS: dict[str, dict] = {
     "crawl": {"style": "crawl"},
     "flow": {"style": "flow", "belly_clearance": 0.075, "max_pitch_reach": 0.35, "margin_tall": False},
