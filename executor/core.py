@@ -522,6 +522,7 @@ class ExecutorCore:
         self._autostand_blocked = False
         self._stale_since = None         # when the state went stale (hold, then damp)
         self._integral = np.zeros(5)     # x, y, z, roll, pitch
+        self.tilt_ref = None             # (roll, pitch) of the body the gait planned last tick
         self.ticks = 0
         self.tick_errors = 0
         self.last_tick_error = ""
@@ -638,7 +639,7 @@ class ExecutorCore:
         self._requests(inp)
         verdict = pre_check(self.cfg.safety, inp.joint_age, inp.pose_age, inp.pose_valid,
                             None if inp.body is None else inp.body.quat, self._estop_latched,
-                            inp.estop_reason, self._tilt_limit(inp))
+                            inp.estop_reason, self._tilt_limit(inp), self._tilt_reference())
         if verdict.action == "estop":
             self._estop_latched = True
             self.change(M.MODE_ESTOP, inp, None if self.mode == M.MODE_ESTOP else verdict.reason)
@@ -669,6 +670,13 @@ class ExecutorCore:
             return sc.max_tilt
         self.rise_tilt = min(self.rise_tilt, tilt_of(inp.body.quat))
         return max(sc.max_tilt, self.rise_tilt + sc.rise_tilt_margin)
+
+    def _tilt_reference(self) -> tuple[float, float] | None:
+        """What the tilt bound is measured from: walking or playing back (and holding on the
+        way), the roll and pitch of the body planned last tick (the crawl pitches with steep
+        steps, up to GaitConfig.max_pitch_reach); otherwise level."""
+        mode = self.resume if self.mode == M.MODE_HOLD else self.mode
+        return self.tilt_ref if mode in (M.MODE_WALK, M.MODE_PLAYBACK) else None
 
     def _requests(self, inp: TickInput) -> None:
         if inp.request == "reset" and not inp.estop:
@@ -730,6 +738,11 @@ class ExecutorCore:
         cmd, note = post_check(self.cfg.safety, control.command)
         if cmd.mode == joint_command_t.MODE_PD and self.mode != M.MODE_HOLD:
             self.last_pd = cmd
+        if control.body_target is not None:
+            r = control.body_target.rpy
+            self.tilt_ref = (float(r[0]), float(r[1]))
+        elif self.mode != M.MODE_HOLD:
+            self.tilt_ref = None
         out = TickOutput(cmd, self.mode, self.reason, self.footsteps, control.stance,
                          control.body_target, control.feet_target, note)
         if isinstance(ran, PlaybackState) and ran.library is not None:

@@ -24,6 +24,9 @@ class SafetyConfig:
     stale_after: float = 0.050      # BODY_POSE or JOINT_STATE older than this: hold
     damp_after: float = 0.300       # ... stale this long: damp
     max_tilt: float = 0.5           # roll or pitch beyond this: e-stop
+    # Walking, the bound is measured from the body the gait plans (it pitches with steep
+    # steps), whose roll and pitch count up to this much.
+    max_tilt_ref: float = 0.45
     # A rise from a tilted rest (damping sat the robot down beyond max_tilt) may go on while
     # the tilt stays within this of the least tilt seen since the rise began.
     rise_tilt_margin: float = 0.1
@@ -41,16 +44,23 @@ class Verdict:
 
 
 def pre_check(cfg: SafetyConfig, joint_age: float, pose_age: float, pose_valid: bool,
-              quat, estop: bool, estop_reason: str = "", tilt_limit: float | None = None) -> Verdict:
+              quat, estop: bool, estop_reason: str = "", tilt_limit: float | None = None,
+              tilt_ref: tuple[float, float] | None = None) -> Verdict:
     """tilt_limit: the bound on roll and pitch this tick (default cfg.max_tilt; inf: none,
-    when the robot is not holding itself up)."""
+    when the robot is not holding itself up). tilt_ref: the (roll, pitch) the bound is
+    measured from (the planned body's, each clipped to cfg.max_tilt_ref; default level)."""
     if estop:
         return Verdict("estop", estop_reason or "e-stop")
     limit = cfg.max_tilt if tilt_limit is None else tilt_limit
     if quat is not None and pose_valid and pose_age <= cfg.stale_after:
         roll, pitch, _ = quat_to_rpy(quat)
-        if abs(roll) > limit or abs(pitch) > limit:
-            return Verdict("estop", f"{TILT_REASON}: roll {roll:.2f}, pitch {pitch:.2f} rad beyond {limit:.2f}")
+        r0 = p0 = 0.0
+        if tilt_ref is not None:
+            cap = cfg.max_tilt_ref
+            r0, p0 = min(max(tilt_ref[0], -cap), cap), min(max(tilt_ref[1], -cap), cap)
+        if abs(roll - r0) > limit or abs(pitch - p0) > limit:
+            planned = f" from the planned {r0:.2f}, {p0:.2f}" if tilt_ref is not None else ""
+            return Verdict("estop", f"{TILT_REASON}: roll {roll:.2f}, pitch {pitch:.2f} rad beyond {limit:.2f}{planned}")
     stale = []
     if joint_age > cfg.stale_after:
         stale.append(f"JOINT_STATE {joint_age * 1e3:.0f} ms old")

@@ -130,6 +130,32 @@ def test_tilt_beyond_limit_is_an_estop():
     assert out.mode == ESTOP and "tilt" in out.reason
 
 
+def test_walking_the_tilt_bound_is_measured_from_the_planned_body():
+    """The crawl pitches with steep steps (up to 0.45 rad): walking, the 0.5 rad bound counts
+    from the body it planned, whose tilt counts up to max_tilt_ref; standing, from level."""
+    robot = PerfectRobot()
+    core = ExecutorCore()
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 1.0, teleop=(0.05, 0.0, 0.0), teleop_age=0.0)
+    assert out.mode == WALK
+    assert core.tilt_ref == pytest.approx(tuple(quat_to_rpy(out.body_target.quat)[:2]))
+    walking = dict(teleop=(0.05, 0.0, 0.0), teleop_age=0.0)
+    core.tilt_ref = (0.0, 0.4)                       # as up a flight of 5 cm steps
+    out = core.tick(robot.input(t, body=Pose(robot.body.pos, quat_from_rpy(0.0, 0.7, 0.0)), **walking))
+    assert out.mode == WALK
+    core.tilt_ref = (0.0, 0.4)
+    out = core.tick(robot.input(t + DT, body=Pose(robot.body.pos, quat_from_rpy(0.0, -0.15, 0.0)), **walking))
+    assert out.mode == ESTOP and "from the planned 0.00, 0.40" in out.reason
+    # A planned tilt counts up to max_tilt_ref: 0.45 + 0.5 is the furthest the bound goes.
+    core = ExecutorCore()
+    robot = PerfectRobot()
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 1.0, **walking)
+    core.tilt_ref = (0.9, 0.0)
+    out = core.tick(robot.input(t, body=Pose(robot.body.pos, quat_from_rpy(0.97, 0.0, 0.0)), **walking))
+    assert out.mode == ESTOP and "from the planned 0.45, 0.00" in out.reason
+
+
 def stood_then_damped(core, robot):
     """Stand for 3 s, then 0.5 s without a fresh pose: damping (what a long drop-out does)."""
     out, t = run(core, robot, 0.0, 3.0)
