@@ -239,18 +239,28 @@ class FlowGait(CrawlGait):
         care = float(np.clip(rough / cfg.rough_full, 0.0, 1.0))
         t_step = float(np.clip(stride / (4.0 * v) if v > 1e-6 else cfg.step_max, t_min, cfg.step_max))
         self.yield_point()
+        restride = None
         if target is None:
             target, ref = self._stride_target(leg, feet, pred["ref"], pred["moving"], t_step, stride)
             self.yield_point()
+            restride = (lambda kr: self._stride_target(leg, feet, pred["ref"], pred["moving"], t_step, stride,
+                                                       knee_rel=kr)[0])
         start = feet[leg].copy()
+        stance = [i for i in range(4) if i != leg]
+        here = Pose(np.array([pred["zmp"][0], pred["zmp"][1], pred["z"]]), quat_from_rpy(0.0, pred["pitch"], pred["yaw"]))
+
+        def place(target):
+            after = feet.copy()
+            after[leg] = target
+            z_clear = self._clearance_height(start, target)
+            self.yield_point()
+            apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
+            return z_clear, self._body_target(stance, after, apex, footholds=feet, body_now=here, ref_yaw=ref[2])
+        z_clear, body_to = place(target)
+        if cfg.leg_check:
+            target, z_clear, body_to = self.check_leg(leg, start, target, z_clear, body_to, place, restride)
         after = feet.copy()
         after[leg] = target
-        stance = [i for i in range(4) if i != leg]
-        z_clear = self._clearance_height(start, target)
-        self.yield_point()
-        apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
-        here = Pose(np.array([pred["zmp"][0], pred["zmp"][1], pred["z"]]), quat_from_rpy(0.0, pred["pitch"], pred["yaw"]))
-        body_to = self._body_target(stance, after, apex, footholds=feet, body_now=here, ref_yaw=ref[2])
         zmp = self._com_of(body_to)
         t_sw = float(np.clip(cfg.swing_frac * t_step, cfg.swing_min, cfg.swing_time))
         # During the swing the reference moves on along the heading, within the triangle, by

@@ -684,6 +684,24 @@ class CrawlGait:
                 return z
         return z_clear
 
+    def check_leg(self, leg: int, start, target, z_clear: float, body_to: Pose, place, restride=None):
+        """The lower-leg check of a planned step (GaitConfig.leg_check), both gaits: the
+        foothold was scored with the lower leg as it stands; reaching out from the body
+        placed for the step the shin lies much flatter (a front knee 9 cm behind and 5 cm
+        above the foot, not 3 and 10) and can rest on a rock the standing check passed, so it
+        is scored again with the knee where it will be and chosen again (`restride(knee_rel)`
+        gives the new foothold; None for a queued, planned one), and the swing's top rises
+        until the whole lower leg passes over the ground. `place(target)` gives the step's
+        (z_clear, body_to) for a foothold. Returns (target, z_clear, body_to)."""
+        if restride is not None:
+            kr = self.knee_rel_at(leg, body_to, target)
+            if kr is not None and self.foothold_shin(target, kr) > self.cfg.leg_refoot:
+                again = restride(kr)
+                if np.hypot(*(again[:2] - target[:2])) > 1e-6:
+                    target = again
+                    z_clear, body_to = place(target)
+        return target, self.leg_clearance(leg, start, target, z_clear, body_to), body_to
+
     def _plan_step(self, t: float):
         self._adopt(self._make_step(t), t)
 
@@ -718,20 +736,10 @@ class CrawlGait:
             apex = [(start[0], start[1], z_clear), (target[0], target[1], z_clear)]
             return z_clear, self._body_target(stance, after, apex, footholds=footholds, ref_yaw=ref[2])
         z_clear, body_to = place(target)
-        if queued is None and self.cfg.leg_check:
-            # The foothold was scored with the lower leg as it stands; reaching out from the
-            # body placed for this step the shin lies much flatter (a front knee 9 cm behind
-            # and 5 cm above the foot, not 3 and 10) and can rest on a rock the standing check
-            # passed: score it again with the knee where it will be, and choose again.
-            kr = self.knee_rel_at(leg, body_to, target)
-            if kr is not None and self.foothold_shin(target, kr) > self.cfg.leg_refoot:
-                again, _ = self._stride_target(leg, footholds, self.ref, self._moving_steps, self.cfg.step_time,
-                                               knee_rel=kr)
-                if np.hypot(*(again[:2] - target[:2])) > 1e-6:
-                    target = again
-                    z_clear, body_to = place(target)
         if self.cfg.leg_check:
-            z_clear = self.leg_clearance(leg, start, target, z_clear, body_to)
+            restride = None if queued is not None else (lambda kr: self._stride_target(
+                leg, footholds, self.ref, self._moving_steps, self.cfg.step_time, knee_rel=kr)[0])
+            target, z_clear, body_to = self.check_leg(leg, start, target, z_clear, body_to, place, restride)
         # Long shifts take longer: dragged at speed, the stance feet slip and the body lunges.
         # And the body's acceleration moves the zero-moment point away from the centre of
         # mass by a h / g: a minimum-jerk shift of d in T peaks at 5.77 d / T^2, so T is long

@@ -168,3 +168,44 @@ def test_zmp_reference_stays_inside_each_swing_triangle():
         for key in ("zmp_in", "zmp"):
             assert stability_margin(p[key], tri) >= g.cfg.margin - 1e-6 or \
                 np.allclose(p[key], tri.mean(axis=0))
+
+
+def test_the_flowing_crawl_scores_the_foothold_with_the_lower_leg_where_its_step_puts_it():
+    # As the crawl does (tests/test_gait.py): a rock 5 cm behind a front foothold, which the
+    # lower leg as it stands clears, lies under the shin of the leg reaching out from the body
+    # placed for the step; the step is planned again with the foothold moved off it.
+    import dataclasses
+    from common.kinematics import feet_world
+    from common.model import load_model, standing_pose
+    from common.terrain import HeightMap, flat_board
+    m = load_model()
+    g = FlowGait(GaitConfig(**GAIT_PRESETS["flow"]), terrain=flat_board(), model=m)
+    body = Pose.from_xyz_yaw(0.1, 0.305, 0.145, 0.0)
+    feet = feet_world(standing_pose(), body, m)
+    feet[:, 2] = m.foot_radius
+    g.start(feet, body, 0.0)
+    g.set_velocity(0.12, 0.0, 0.0)
+    t = 0.0
+    while not any(p["leg"] == 0 and not p["lifted"] for p in g.plans) or t < 2.0:
+        g.update(t)
+        g.plan_ahead()
+        t += 0.01
+    plan = next(p for p in g.plans if p["leg"] == 0 and not p["lifted"])
+    pred, t0 = plan["state_before"], plan["t0"]
+    target = plan["target"]
+    assert g.knee_rel_at(0, plan["body_to"], target)[0] < -0.06       # the knee far behind the foot
+    flat = g.terrain
+    X, Y = np.meshgrid(flat.x, flat.y)
+    rock = (np.abs(X - (target[0] - 0.05)) < 0.012) & (np.abs(Y - target[1]) < 0.02)
+    g.terrain = HeightMap(flat.x, flat.y, np.where(rock, 0.05, flat.z), "rock behind")
+    assert g.foothold_shin(target, g.knee_rel(0)) == 0.0               # the standing check passes it
+    cfg = g.cfg
+    g.cfg = dataclasses.replace(cfg, leg_check=False)
+    unchecked, _ = g.plan_next(pred, t0, False)
+    g.cfg = cfg
+    checked, _ = g.plan_next(pred, t0, False)
+
+    def shin(step):
+        return g.shin_penetration(0, step["body_to"], [step["target"]])
+    assert shin(unchecked) > 0.005
+    assert shin(checked) < 0.5 * shin(unchecked)
