@@ -8,6 +8,7 @@ joint limits, gains into their bounds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -55,6 +56,8 @@ def pre_check(cfg: SafetyConfig, joint_age: float, pose_age: float, pose_valid: 
     if quat is not None and pose_valid and pose_age <= cfg.stale_after:
         roll, pitch, _ = quat_to_rpy(quat)
         r0 = p0 = 0.0
+        if tilt_ref is not None and not all(math.isfinite(a) for a in tilt_ref):
+            tilt_ref = None              # a planned body that is not finite: measured from level
         if tilt_ref is not None:
             cap = cfg.max_tilt_ref
             r0, p0 = min(max(tilt_ref[0], -cap), cap), min(max(tilt_ref[1], -cap), cap)

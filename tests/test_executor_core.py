@@ -154,6 +154,14 @@ def test_walking_the_tilt_bound_is_measured_from_the_planned_body():
     core.tilt_ref = (0.9, 0.0)
     out = core.tick(robot.input(t, body=Pose(robot.body.pos, quat_from_rpy(0.97, 0.0, 0.0)), **walking))
     assert out.mode == ESTOP and "from the planned 0.45, 0.00" in out.reason
+    # A planned tilt that is not finite never switches the bound off: it counts from level.
+    core = ExecutorCore()
+    robot = PerfectRobot()
+    out, t = run(core, robot, 0.0, 3.0)
+    out, t = run(core, robot, t, 1.0, **walking)
+    core.tilt_ref = (float("nan"), float("nan"))
+    out = core.tick(robot.input(t, body=Pose(robot.body.pos, quat_from_rpy(0.0, 0.55, 0.0)), **walking))
+    assert out.mode == ESTOP and "beyond 0.50" in out.reason and "planned" not in out.reason
 
 
 def stood_then_damped(core, robot):
