@@ -156,13 +156,13 @@ def test_truncated_log_keeps_the_steps_before_the_cut_and_warns(walk, tmp_path):
 def test_steps_where_the_executor_was_not_walking_are_dropped(walk):
     samples, _ = walk
     ref_lib, ref = segment(samples)
-    t0, t1 = ref.swings[3]["t_liftoff"], ref.swings[3]["t_touchdown"]
+    t0 = ref.swings[3]["t_liftoff"]
     for mode, name in ((M.MODE_HOLD, "hold"), (M.MODE_DAMP, "damp"), (M.MODE_ESTOP, "estop")):
         bad = [dataclasses.replace(s, mode=mode) if t0 + 0.1 < s.t < t0 + 0.15 else s for s in samples]
         lib, report = segment(bad)
         assert len(lib) == len(ref_lib) - 1
         assert report.dropped[0]["t_liftoff"] == pytest.approx(t0)
-        assert f"executor not walking" in report.dropped[0]["reason"] and f"mode {name}" in report.dropped[0]["reason"]
+        assert "executor not walking" in report.dropped[0]["reason"] and f"mode {name}" in report.dropped[0]["reason"]
 
 
 def test_a_real_estop_mid_swing_leaves_no_step(tmp_path):
@@ -264,7 +264,7 @@ def test_stack_recording_segments_into_the_executors_swings(tmp_path):
     assert len(lib) + len(dropped) >= swings, (len(lib), len(dropped), swings)
     from common.terrain import load_terrain
     TERRAIN = load_terrain(STACK_COURSE)
-    lags, hovering, sliding = [], [], []
+    lags, hovering, sliding, unloaded = [], [], [], 0
     for k, (st, span) in enumerate(zip(lib.steps, lib.meta["segments"])):
         i0 = _sim_at(sim_t, None, span["t_start"])
         err = np.abs(st.start_feet - feet[i0]).max()
@@ -272,20 +272,28 @@ def test_stack_recording_segments_into_the_executors_swings(tmp_path):
         leg = st.swing_legs()[0]
         z0 = feet[i0, leg, 2]
         # Lift-off: the swing foot rises within a few ticks after the action's first sample.
-        i_lift, i_end = _sim_at(sim_t, None, span["t_liftoff"]), _sim_at(sim_t, None, span["t_end"])
+        i_end = _sim_at(sim_t, None, span["t_end"])
         risen = np.flatnonzero(feet[i0:i_end, leg, 2] > z0 + LIFT)
         assert len(risen), k
         t_up = sim_t[i0 + risen[0]]
         assert span["t_liftoff"] - 0.01 <= t_up <= span["t_liftoff"] + 0.08, (k, t_up - span["t_liftoff"])
-        # ... and at its last sample every foot is on the ground, the swing foot at rest there.
-        # The crawl sets a foot down a few mm below the map's height under it; where the
-        # simulator's ground column under the foot is lower than that (a rock's edge), the
-        # foot can rest a few mm above it, the robot on three feet: a crawl defect (issue 16)
-        # the segmentation cannot see without contact sensing. Counted, and bounded.
+        # ... and at its last sample the swing foot is on the ground, at rest there. Where the
+        # simulator's ground column under the foot is lower than the map's height, the foot
+        # can rest a few mm above it: a crawl defect (issue 16) the segmentation cannot see
+        # without contact sensing. Counted, and bounded.
+        # A stance foot can be off the ground at the end too, for a moment: the set-down hind
+        # foot is aimed 4 mm below its foothold and pushes its corner up, unloading the front
+        # foot on its side for 30-60 ms, until the press is let off as the step ends
+        # (docs/results.md, seventh session). Counted as hovering only if it stays off 50 ms on.
         near = slice(max(i_end - 4, 0), i_end + 1)
-        if not contact[near].any(axis=0).all():
+        on = contact[near].any(axis=0)
+        back = [np.flatnonzero(contact[i_end:, f]) for f in range(4)]
+        late = [f for f in range(4) if not on[f]
+                and (f == leg or not len(back[f]) or sim_t[i_end + back[f][0]] - sim_t[i_end] > 0.05)]
+        unloaded += int(not on.all() and not late)
+        if late:
             gnd = feet[i_end, :, 2] - TERRAIN.height(feet[i_end, :, 0], feet[i_end, :, 1]) - 0.0103
-            hovering.append((k, np.round(gnd, 4).tolist(), contact[i_end:i_end + 40].any(axis=0).tolist()))
+            hovering.append((k, leg, late, np.round(gnd, 4).tolist()))
         rest = feet[min(i_end + 10, len(feet) - 1), leg]
         settle = np.abs(feet[i_end, leg] - rest).max()
         # A foot set down on a rock's slope can still slide a few mm as the weight comes
@@ -297,9 +305,10 @@ def test_stack_recording_segments_into_the_executors_swings(tmp_path):
         i_down = apex + int(np.flatnonzero(feet[apex:i_end + 1, leg, 2] < rest[2] + 0.002)[0])
         lags.append((t_up - span["t_liftoff"], sim_t[i_down] - span["t_touchdown"]))
     assert len(hovering) <= max(1, len(lib) // 10), hovering
+    assert unloaded <= max(1, len(lib) // 3), unloaded
     assert len(sliding) <= max(1, len(lib) // 10), sliding
     lags = 1e3 * np.array(lags)
     print(f"\n{len(lib)} steps; measured lift-off after the commanded one: {lags[:, 0].min():.0f} to "
           f"{lags[:, 0].max():.0f} ms; measured touchdown after the commanded one: {lags[:, 1].min():.0f} "
           f"to {lags[:, 1].max():.0f} ms (median {np.median(lags[:, 1]):.0f}); {len(hovering)} ended with "
-          f"a foot resting above a lower ground column")
+          f"a foot resting above a lower ground column, {unloaded} with a stance foot off it for a moment")
