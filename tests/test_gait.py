@@ -263,7 +263,13 @@ def test_the_foothold_is_scored_with_the_lower_leg_where_the_step_puts_it():
 
     def shin(step):
         return g.shin_penetration(0, step["body_to"], [step["target"]])
+
+    def scored(step):          # as the foothold choice scores it (common.footholds probes)
+        return g.foothold_shin(step["target"], g.knee_rel_at(0, step["body_to"], step["target"]))
     assert shin(unchecked) > 0.005
+    # The choice's own measure. Under the shin's axis (`shin`) the foothold chosen again
+    # looks clear; the simulator's capsule still touches the rock's side (docs/executor.md).
+    assert scored(checked) < 0.5 * scored(unchecked)
     assert shin(checked) < 0.5 * shin(unchecked)
 
 
