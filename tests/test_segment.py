@@ -286,11 +286,13 @@ def test_stack_recording_segments_into_the_executors_swings(tmp_path):
         # foot on its side for 30-60 ms, until the press is let off as the step ends
         # (docs/results.md, seventh session). Counted as hovering only if it stays off 50 ms on.
         near = slice(max(i_end - 4, 0), i_end + 1)
-        on = contact[near].any(axis=0)
-        back = [np.flatnonzero(contact[i_end:, f]) for f in range(4)]
-        late = [f for f in range(4) if not on[f]
-                and (f == leg or not len(back[f]) or sim_t[i_end + back[f][0]] - sim_t[i_end] > 0.05)]
-        unloaded += int(not on.all() and not late)
+        off = np.flatnonzero(~contact[near].any(axis=0))
+
+        def back_within(f, seconds):
+            down = np.flatnonzero(contact[i_end:, f])
+            return len(down) > 0 and sim_t[i_end + down[0]] - sim_t[i_end] <= seconds
+        late = [int(f) for f in off if f == leg or not back_within(f, 0.05)]
+        unloaded += int(len(off) > 0 and not late)
         if late:
             gnd = feet[i_end, :, 2] - TERRAIN.height(feet[i_end, :, 0], feet[i_end, :, 1]) - 0.0103
             hovering.append((k, leg, late, np.round(gnd, 4).tolist()))

@@ -80,14 +80,12 @@ def test_scalar_kinematics_and_frames_are_the_array_formulas_exactly():
         w, x, y, z = (float(v) for v in quat_normalize(q))
         # The formula in libm's functions: the same bits. NumPy's own arctan2 and arcsin are
         # vectorised where the CPU has AVX-512 and differ from libm in the last bit there.
-        formula = [math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-                   math.asin(min(1.0, max(-1.0, 2 * (w * y - z * x)))),
-                   math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))]
-        assert np.array_equal(quat_to_rpy(q), formula)
-        np.testing.assert_allclose(quat_to_rpy(q), [np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-                                                    np.arcsin(min(1.0, max(-1.0, 2 * (w * y - z * x)))),
-                                                    np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))],
-                                   rtol=0, atol=1e-14)
+        roll = (2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        sin_pitch = min(1.0, max(-1.0, 2 * (w * y - z * x)))
+        yaw = (2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        rpy = quat_to_rpy(q)
+        assert np.array_equal(rpy, [math.atan2(*roll), math.asin(sin_pitch), math.atan2(*yaw)])
+        np.testing.assert_allclose(rpy, [np.arctan2(*roll), np.arcsin(sin_pitch), np.arctan2(*yaw)], rtol=0, atol=1e-14)
         assert np.array_equal(quat_to_matrix(q), quat_to_matrix(q[None])[0])
         j = standing_pose() + 0.3 * rng.standard_normal(12)
         assert np.array_equal(feet_body(j), [leg_fk(i, j[3 * i:3 * i + 3]) for i in range(4)])
